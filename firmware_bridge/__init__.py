@@ -1,0 +1,1 @@
+"""The wire: CAN/serial transports and motor-driver protocol codecs (host side)."""

@@ -1,0 +1,53 @@
+"""All drivers on one bus behind one non-blocking I/O path.
+
+Commands go out as one frame per driver per tick; replies are routed by
+arbitration ID to the driver that parses them. Nothing here waits on a single
+motor: :meth:`JointBus.poll` drains whatever has arrived and returns.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import can
+
+from firmware_bridge.protocols.base import Feedback, MotorDriver
+
+
+class JointBus:
+    def __init__(self, bus: can.BusABC, drivers: Sequence[MotorDriver]):
+        self.bus = bus
+        self.drivers = list(drivers)
+        self._routes: dict[int, list[int]] = {}
+        for i, d in enumerate(self.drivers):
+            for rid in d.reply_ids:
+                self._routes.setdefault(rid, []).append(i)
+        #: frames that no driver on this bus accepted (unknown ID or malformed)
+        self.unexpected_frames = 0
+
+    def send(self, msgs: Sequence[can.Message]) -> None:
+        for msg in msgs:
+            self.bus.send(msg)
+
+    def enable(self) -> None:
+        self.send([m for d in self.drivers for m in d.enable()])
+
+    def disable(self) -> None:
+        self.send([m for d in self.drivers for m in d.disable()])
+
+    def command(self, torques_nm: Sequence[float]) -> None:
+        """One torque frame per driver, in driver order [N·m]."""
+        for d, tau in zip(self.drivers, torques_nm):
+            self.bus.send(d.command(float(tau)))
+
+    def poll(self) -> list[Feedback | None]:
+        """The newest reply of each driver that arrived since the last poll (else None)."""
+        latest: list[Feedback | None] = [None] * len(self.drivers)
+        while (msg := self.bus.recv(0.0)) is not None:
+            for i in self._routes.get(msg.arbitration_id, ()):
+                fb = self.drivers[i].parse(msg)
+                if fb is not None:
+                    latest[i] = fb
+                    break
+            else:
+                self.unexpected_frames += 1
+        return latest

@@ -1,0 +1,17 @@
+"""Motor-driver protocols, one module per protocol, discovered from a registry.
+
+A user adds a protocol by subclassing :class:`MotorDriver` and calling
+:func:`register_protocol` before the config is loaded.
+"""
+from firmware_bridge.protocols.base import Feedback, MotorDriver
+from firmware_bridge.protocols.mit import MitDriver
+
+PROTOCOLS: dict[str, type[MotorDriver]] = {"mit": MitDriver}
+
+
+def register_protocol(name: str, cls: type[MotorDriver]) -> None:
+    """Make ``[[joints]] protocol = name`` build drivers of class ``cls``."""
+    PROTOCOLS[name] = cls
+
+
+__all__ = ["Feedback", "MotorDriver", "PROTOCOLS", "register_protocol"]

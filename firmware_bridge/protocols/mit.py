@@ -1,0 +1,185 @@
+""""MIT mode" CAN protocol (Mini-Cheetah, CubeMars AK, Damiao DM).
+
+Command frame, 8 bytes, big-endian bit fields::
+
+    p_des 16 | v_des 12 | kp 12 | kd 12 | t_ff 12
+
+The driver applies ``tau = kp (p_des - p) + kd (v_des - v) + t_ff`` in its own
+fast loop and answers every command with one reply frame::
+
+    id 8 | p 16 | v 12 | t 12 [| temperature 8 | error 8]
+
+(6 bytes on Mini-Cheetah firmware, 8 on CubeMars AK; both are parsed). Three
+special 8-byte frames switch modes: ``FF*7 FC`` enter motor mode, ``FF*7 FD``
+exit, ``FF*7 FE`` set the present position as zero.
+
+Floats map to unsigned integers by the firmware's clamp-then-truncate rule:
+``x_int = int((clamp(x, lo, hi) - lo) * (2**bits - 1) / (hi - lo))``; the
+reverse is ``x = x_int * (hi - lo) / (2**bits - 1) + lo``. Ranges are
+symmetric (±p_max, ±v_max, ±t_max) and kp, kd run from 0.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import can
+
+from firmware_bridge.protocols.base import Feedback, MotorDriver
+
+ENTER_MOTOR_MODE = bytes([0xFF] * 7 + [0xFC])
+EXIT_MOTOR_MODE = bytes([0xFF] * 7 + [0xFD])
+SET_ZERO = bytes([0xFF] * 7 + [0xFE])
+SPECIAL_FRAMES = (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO)
+
+
+KP_MAX = 500.0  # N·m/rad, the usual firmware default
+KD_MAX = 5.0  # N·m·s/rad
+
+
+@dataclass(frozen=True, slots=True)
+class MitLimits:
+    """Ranges of one motor's fields; they vary with firmware, so configs may override them."""
+
+    p_max: float  # rad
+    v_max: float  # rad/s
+    t_max: float  # N·m
+    kp_max: float = KP_MAX
+    kd_max: float = KD_MAX
+
+    def __post_init__(self) -> None:
+        for name in ("p_max", "v_max", "t_max", "kp_max", "kd_max"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+
+# Factory defaults of common models (CubeMars AK firmware and Damiao DM defaults).
+MOTOR_MODELS: dict[str, MitLimits] = {
+    "AK10-9": MitLimits(12.5, 50.0, 65.0),
+    "AK60-6": MitLimits(12.5, 45.0, 15.0),
+    "AK70-10": MitLimits(12.5, 50.0, 25.0),
+    "AK80-6": MitLimits(12.5, 76.0, 12.0),
+    "AK80-9": MitLimits(12.5, 50.0, 18.0),
+    "AK80-64": MitLimits(12.5, 8.0, 144.0),
+    "DM4310": MitLimits(12.5, 30.0, 10.0),
+    "DM4340": MitLimits(12.5, 10.0, 28.0),
+    "DM8009": MitLimits(12.5, 45.0, 54.0),
+    "MiniCheetah": MitLimits(12.5, 65.0, 18.0),
+}
+
+
+def float_to_uint(x: float, x_min: float, x_max: float, bits: int) -> int:
+    """Clamp ``x`` to [x_min, x_max], scale to 0 .. 2**bits - 1 and truncate."""
+    x = min(max(x, x_min), x_max)
+    return int((x - x_min) * ((1 << bits) - 1) / (x_max - x_min))
+
+
+def uint_to_float(x_int: int, x_min: float, x_max: float, bits: int) -> float:
+    """Inverse of :func:`float_to_uint` (to within one quantum)."""
+    return x_int * (x_max - x_min) / ((1 << bits) - 1) + x_min
+
+
+@dataclass(frozen=True, slots=True)
+class MitCommand:
+    p_des: float
+    v_des: float
+    kp: float
+    kd: float
+    t_ff: float
+
+
+def pack_command(cmd: MitCommand, lim: MitLimits) -> bytes:
+    p = float_to_uint(cmd.p_des, -lim.p_max, lim.p_max, 16)
+    v = float_to_uint(cmd.v_des, -lim.v_max, lim.v_max, 12)
+    kp = float_to_uint(cmd.kp, 0.0, lim.kp_max, 12)
+    kd = float_to_uint(cmd.kd, 0.0, lim.kd_max, 12)
+    t = float_to_uint(cmd.t_ff, -lim.t_max, lim.t_max, 12)
+    return bytes((
+        p >> 8, p & 0xFF,
+        v >> 4, ((v & 0xF) << 4) | (kp >> 8),
+        kp & 0xFF,
+        kd >> 4, ((kd & 0xF) << 4) | (t >> 8),
+        t & 0xFF,
+    ))
+
+
+def unpack_command(data: bytes, lim: MitLimits) -> MitCommand | None:
+    """Decode a command frame; ``None`` for a special frame or a wrong length."""
+    if len(data) != 8 or bytes(data) in SPECIAL_FRAMES:
+        return None
+    p = (data[0] << 8) | data[1]
+    v = (data[2] << 4) | (data[3] >> 4)
+    kp = ((data[3] & 0xF) << 8) | data[4]
+    kd = (data[5] << 4) | (data[6] >> 4)
+    t = ((data[6] & 0xF) << 8) | data[7]
+    return MitCommand(
+        uint_to_float(p, -lim.p_max, lim.p_max, 16),
+        uint_to_float(v, -lim.v_max, lim.v_max, 12),
+        uint_to_float(kp, 0.0, lim.kp_max, 12),
+        uint_to_float(kd, 0.0, lim.kd_max, 12),
+        uint_to_float(t, -lim.t_max, lim.t_max, 12),
+    )
+
+
+def pack_reply(motor_id: int, fb: Feedback, lim: MitLimits) -> bytes:
+    """8-byte AK-style reply (temperature in whole °C, clamped to 0..255)."""
+    p = float_to_uint(fb.position_rad, -lim.p_max, lim.p_max, 16)
+    v = float_to_uint(fb.velocity_rad_s, -lim.v_max, lim.v_max, 12)
+    t = float_to_uint(fb.torque_nm, -lim.t_max, lim.t_max, 12)
+    temp = int(min(max(fb.temperature_c or 0.0, 0.0), 255.0))
+    return bytes((
+        motor_id & 0xFF, p >> 8, p & 0xFF,
+        v >> 4, ((v & 0xF) << 4) | (t >> 8), t & 0xFF,
+        temp, fb.error_code & 0xFF,
+    ))
+
+
+def unpack_reply(data: bytes, lim: MitLimits) -> tuple[int, Feedback] | None:
+    """Decode a 6- or 8-byte reply into (motor id, feedback); ``None`` otherwise."""
+    if len(data) not in (6, 8):
+        return None
+    p = (data[1] << 8) | data[2]
+    v = (data[3] << 4) | (data[4] >> 4)
+    t = ((data[4] & 0xF) << 8) | data[5]
+    temp, err = (float(data[6]), data[7]) if len(data) == 8 else (None, 0)
+    return data[0], Feedback(
+        uint_to_float(p, -lim.p_max, lim.p_max, 16),
+        uint_to_float(v, -lim.v_max, lim.v_max, 12),
+        uint_to_float(t, -lim.t_max, lim.t_max, 12),
+        temp,
+        err,
+    )
+
+
+class MitDriver(MotorDriver):
+    """One MIT-mode driver at ``can_id``; replies arrive on ``master_id`` with
+    the driver's ID in byte 0 (Mini-Cheetah / CubeMars convention)."""
+
+    def __init__(self, can_id: int, limits: MitLimits, master_id: int = 0):
+        self.can_id = can_id
+        self.limits = limits
+        self.master_id = master_id
+        self.reply_ids = frozenset({master_id})
+
+    def _frame(self, data: bytes) -> can.Message:
+        return can.Message(arbitration_id=self.can_id, data=data, is_extended_id=False)
+
+    def enable(self) -> list[can.Message]:
+        return [self._frame(ENTER_MOTOR_MODE)]
+
+    def disable(self) -> list[can.Message]:
+        return [self._frame(EXIT_MOTOR_MODE)]
+
+    def set_zero(self) -> list[can.Message]:
+        return [self._frame(SET_ZERO)]
+
+    def command(self, torque_nm: float) -> can.Message:
+        # Pure torque mode: kp = kd = 0, so the driver applies t_ff only.
+        return self._frame(pack_command(MitCommand(0.0, 0.0, 0.0, 0.0, torque_nm), self.limits))
+
+    def parse(self, msg: can.Message) -> Feedback | None:
+        if msg.arbitration_id != self.master_id or msg.is_error_frame or msg.is_remote_frame:
+            return None
+        decoded = unpack_reply(msg.data, self.limits)
+        if decoded is None or decoded[0] != self.can_id:
+            return None
+        return decoded[1]

@@ -1,0 +1,20 @@
+"""Opening python-can buses with one-line errors."""
+from __future__ import annotations
+
+import can
+
+
+class BusOpenError(Exception):
+    """The bus could not be opened; ``str()`` names the interface, channel and cause."""
+
+
+def open_can_bus(interface: str, channel: str | int, bitrate: int, **kwargs) -> can.BusABC:
+    """Open a python-can bus (any of python-can's interface names)."""
+    try:
+        if interface == "virtual":
+            # Own frames are not echoed back, as on a real adapter by default.
+            return can.Bus(interface="virtual", channel=channel, receive_own_messages=False, **kwargs)
+        return can.Bus(interface=interface, channel=channel, bitrate=bitrate, **kwargs)
+    except (can.CanError, OSError, ValueError, ImportError) as e:
+        cause = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise BusOpenError(f"cannot open CAN bus {interface}:{channel}: {cause}") from None

@@ -1,0 +1,145 @@
+"""Reading logs back: arrays per signal, and the metrics of ``hil analyze``."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import orjson
+from mcap.reader import make_reader
+
+
+class LogError(Exception):
+    """The log cannot be read; ``str()`` names the file and the problem."""
+
+
+@dataclass
+class Log:
+    """A log's per-tick signals as arrays (rows: ticks, columns: joints)."""
+
+    path: Path
+    config: dict
+    joints: list[str]
+    topics: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    events: list[dict] = field(default_factory=list)
+
+
+def read_log(path: str | Path, topics=("/joint_state", "/reference", "/command", "/timing")) -> Log:
+    """Load ``topics`` (and /events) into arrays. Raises :class:`LogError`."""
+    path = Path(path)
+    try:
+        f = open(path, "rb")
+    except OSError as e:
+        raise LogError(f"{path}: cannot open log: {e.strerror}") from None
+    with f:
+        try:
+            reader = make_reader(f)
+            meta = {m.name: m.metadata for m in reader.iter_metadata()}
+            if "hil.config" not in meta:
+                raise LogError(f"{path}: not a hil log (no hil.config metadata)")
+            rows: dict[str, dict[str, list]] = {t: {} for t in topics}
+            events = []
+            for _, channel, message in reader.iter_messages(topics=[*topics, "/events"]):
+                msg = orjson.loads(message.data)
+                if channel.topic == "/events":
+                    events.append(msg)
+                    continue
+                cols = rows[channel.topic]
+                for key, value in msg.items():
+                    cols.setdefault(key, []).append(value)
+        except LogError:
+            raise
+        except Exception as e:  # the mcap reader raises many types on foreign or truncated files
+            raise LogError(f"{path}: not a readable MCAP log ({type(e).__name__}: {e})") from None
+    config = orjson.loads(meta["hil.config"]["json"])
+    joints = meta["hil.config"]["joints"].split(",")
+    log = Log(path, config, joints, events=events)
+    for topic, cols in rows.items():
+        log.topics[topic] = {k: np.asarray(v) for k, v in cols.items()}
+    return log
+
+
+def default_tolerance_rad(config: dict) -> float:
+    """2% of the largest set-point step; 0.01 rad for trajectories that are not set-points."""
+    traj = config.get("trajectory", {})
+    start_key = {"step": "initial_rad", "min_jerk": "start_rad"}.get(traj.get("kind"))
+    if start_key is None:
+        return 0.01
+    step = np.max(np.abs(np.asarray(traj["target_rad"]) - np.asarray(traj[start_key])))
+    return 0.02 * float(step) if step > 0 else 0.01
+
+
+def settling_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None:
+    """Earliest time after which |err| stays within ``tol`` to the end; None if it never settles."""
+    outside = np.flatnonzero(np.abs(err) > tol)
+    if outside.size == 0:
+        return float(t[0]) if t.size else None
+    last = outside[-1]
+    return None if last == t.size - 1 else float(t[last + 1])
+
+
+def _pct(x: np.ndarray) -> dict:
+    if x.size == 0:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)), "max": float(np.max(x))}
+
+
+def parse_window(text: str | None) -> tuple[float, float]:
+    """``START:END`` in seconds, either side may be empty."""
+    if not text:
+        return -np.inf, np.inf
+    start, sep, end = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        lo = float(start) if start.strip() else -np.inf
+        hi = float(end) if end.strip() else np.inf
+    except ValueError:
+        raise LogError(f"--window {text!r}: expected START:END in seconds (either may be empty)") from None
+    if hi <= lo:
+        raise LogError(f"--window {text!r}: END must be after START")
+    return lo, hi
+
+
+def analyze(path: str | Path, window: str | None = None, tol_rad: float | None = None) -> dict:
+    """Metrics of one log (the JSON of ``hil analyze --json``)."""
+    lo, hi = parse_window(window)
+    log = read_log(path)
+    js, ref, cmd, tim = (log.topics[t] for t in ("/joint_state", "/reference", "/command", "/timing"))
+    if "t_s" not in js:
+        raise LogError(f"{log.path}: the log holds no ticks")
+    t = js["t_s"]
+    sel = (t >= lo) & (t <= hi)
+    tol = default_tolerance_rad(log.config) if tol_rad is None else tol_rad
+    err = js["position_rad"][sel] - ref["position_rad"][sel]
+    tau = cmd["torque_nm"][sel]
+    ts = t[sel]
+    joints = []
+    for i, name in enumerate(log.joints):
+        e = err[:, i] if ts.size else np.zeros(0)
+        joints.append({
+            "name": name,
+            "rms_error_rad": float(np.sqrt(np.mean(e**2))) if e.size else None,
+            "max_error_rad": float(np.max(np.abs(e))) if e.size else None,
+            "final_error_rad": float(e[-1]) if e.size else None,
+            "settling_time_s": settling_time(ts, e, tol),
+            "rms_torque_nm": float(np.sqrt(np.mean(tau[:, i] ** 2))) if e.size else None,
+        })
+    tsel = (tim["t_s"] >= lo) & (tim["t_s"] <= hi)
+    rate = float(log.config["loop"]["rate_hz"])
+    return {
+        "log": str(log.path),
+        "ticks": int(tsel.sum()),
+        "rate_hz": rate,
+        "duration_s": int(tsel.sum()) / rate,
+        "clock": log.config["loop"]["clock"],
+        "controller": log.config["controller"]["kind"],
+        "tolerance_rad": tol,
+        "joints": joints,
+        "timing": {
+            "lateness_us": _pct(tim["lateness_us"][tsel]),
+            "compute_us": _pct(tim["compute_us"][tsel]),
+            "overruns": int(np.sum(tim["overrun"][tsel])),
+        },
+        "events": [{"t_s": e["t_s"], "kind": e["kind"], "message": e["message"]} for e in log.events],
+    }

@@ -1,0 +1,67 @@
+"""Joint feedback and commands over the driver buses, as the loop sees them."""
+from __future__ import annotations
+
+import numpy as np
+
+from firmware_bridge.joint_bus import JointBus
+from hil.clock import Clock
+from hil.signals import JointState
+
+
+class DriverTimeout(Exception):
+    """Some joints did not answer; ``str()`` names them."""
+
+
+class ArmIO:
+    """Feedback frames -> :class:`JointState`; torques -> command frames.
+
+    A joint that has not answered since the last read keeps its last known state
+    and its ``age_ticks`` grows; the loop decides what that means.
+    """
+
+    def __init__(self, joint_bus: JointBus, names: list[str]):
+        self.bus = joint_bus
+        self.names = names
+        n = len(names)
+        self.q, self.qd, self.tau = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.age = np.zeros(n, dtype=np.int64)
+        self.answered = np.zeros(n, dtype=bool)
+
+    def _take(self, replies) -> None:
+        self.age += 1
+        for i, fb in enumerate(replies):
+            if fb is not None:
+                self.q[i], self.qd[i], self.tau[i] = fb.position_rad, fb.velocity_rad_s, fb.torque_nm
+                self.age[i] = 0
+                self.answered[i] = True
+
+    def enable(self, clock: Clock, timeout_s: float = 0.5) -> None:
+        """Put every driver in torque mode and wait until each has answered.
+
+        Raises :class:`DriverTimeout` naming the silent joints; then no torque
+        has been commanded.
+        """
+        self.bus.enable()
+        waited = 0.0
+        while True:
+            clock.settle(0.002)
+            self._take(self.bus.poll())
+            if self.answered.all():
+                self.age[:] = -1  # the enable replies are tick 0's feedback: age 0 at the first read
+                return
+            waited += 0.002
+            if waited >= timeout_s:
+                silent = [n for n, ok in zip(self.names, self.answered) if not ok]
+                raise DriverTimeout(f"no answer within {timeout_s:g} s from joint(s) {', '.join(silent)}")
+
+    def read(self) -> JointState:
+        self._take(self.bus.poll())
+        return JointState(self.q.copy(), self.qd.copy(), self.tau.copy(), self.age.copy())
+
+    def write(self, tau_nm: np.ndarray) -> None:
+        self.bus.command(tau_nm)
+
+    def stop(self) -> None:
+        """Zero torque, then out of motor mode, on every driver."""
+        self.bus.command(np.zeros(len(self.names)))
+        self.bus.disable()

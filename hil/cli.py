@@ -1,0 +1,103 @@
+"""The ``hil`` command. Exit status: 0 done; 1 the run failed or stopped on a
+fault; 2 bad input (config, arguments, log file); 3 the log lost ticks;
+130 interrupted (SIGINT/SIGTERM), after a safe stop."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from firmware_bridge.transport import BusOpenError
+from hil.analysis import LogError, analyze
+from hil.arm import DriverTimeout
+from hil.config import ConfigError, load_config
+from hil.loop import ControllerFault
+
+
+def _fmt(x, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def format_summary(m: dict) -> str:
+    lines = [f"{m['ticks']} ticks, {m['duration_s']:.3f} s at {m['rate_hz']:g} Hz ({m['clock']}), "
+             f"controller {m['controller']}, tolerance {m['tolerance_rad']:.4g} rad",
+             f"{'joint':<12}{'rms err':>10}{'max err':>10}{'final err':>11}{'settle':>9}{'rms tau':>10}",
+             f"{'':<12}{'[rad]':>10}{'[rad]':>10}{'[rad]':>11}{'[s]':>9}{'[N·m]':>10}"]
+    for j in m["joints"]:
+        lines.append(f"{j['name']:<12}{_fmt(j['rms_error_rad'], '10.5f')}{_fmt(j['max_error_rad'], '10.5f')}"
+                     f"{_fmt(j['final_error_rad'], '11.5f')}{_fmt(j['settling_time_s'], '9.3f')}"
+                     f"{_fmt(j['rms_torque_nm'], '10.4f')}")
+    t = m["timing"]
+    la, co = t["lateness_us"], t["compute_us"]
+    lines.append(f"timing [us]  lateness p50 {_fmt(la['p50'], '.1f')}  p99 {_fmt(la['p99'], '.1f')}  "
+                 f"max {_fmt(la['max'], '.1f')}   compute p50 {_fmt(co['p50'], '.1f')}  p99 {_fmt(co['p99'], '.1f')}  "
+                 f"max {_fmt(co['max'], '.1f')}   overruns {t['overruns']}")
+    shown = [e for e in m["events"] if e["kind"] not in ("start", "stop")]
+    for e in shown:
+        lines.append(f"event  t = {e['t_s']:.3f} s  {e['kind']}: {e['message']}")
+    return "\n".join(lines)
+
+
+def cmd_run(args) -> int:
+    from hil.runner import run, with_overrides
+
+    cfg = with_overrides(load_config(args.config, args.set), args.clock, args.duration)
+    try:
+        result = run(cfg, Path(args.out) if args.out else None, progress=True)
+    except KeyboardInterrupt:
+        print("hil: interrupted; drivers stopped, log closed", file=sys.stderr)
+        return 130
+    except (DriverTimeout, ControllerFault) as e:
+        print(f"hil: {e}; drivers stopped", file=sys.stderr)
+        return 1
+    m = analyze(result.log_path)
+    speed = result.loop.ticks * cfg.loop.period_s / result.wall_s if result.wall_s > 0 else float("inf")
+    print(format_summary(m))
+    print(f"wall time {result.wall_s:.2f} s ({speed:.1f}x real time)")
+    print(f"log: {result.log_path}")
+    if result.dropped_ticks:
+        print(f"hil: the log lost {result.dropped_ticks} ticks (disk too slow)", file=sys.stderr)
+        return 3
+    return 0
+
+
+def cmd_analyze(args) -> int:
+    if args.tol is not None and not args.tol > 0:
+        raise LogError(f"--tol: must be > 0, got {args.tol:g}")
+    m = analyze(args.log, args.window, args.tol)
+    print(json.dumps(m, indent=2) if args.json else format_summary(m))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hil", description="Hardware-in-the-loop motor-control runtime.")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run the control loop from a config")
+    r.add_argument("config", help="TOML config file")
+    r.add_argument("--duration", type=float, help="run time [s] (overrides loop.duration_s)")
+    r.add_argument("--clock", choices=("lockstep", "realtime"), help="overrides loop.clock")
+    r.add_argument("--out", help="MCAP log file (overrides log.path)")
+    r.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   help="override a config value (TOML syntax), e.g. --set controller.kp=[50,30]")
+    r.set_defaults(func=cmd_run)
+    a = sub.add_parser("analyze", help="print the metrics of a log")
+    a.add_argument("log", help="MCAP log written by hil run")
+    a.add_argument("--window", help="START:END [s] of run time to analyse")
+    a.add_argument("--tol", type=float, help="settling tolerance [rad]")
+    a.add_argument("--json", action="store_true", help="print one JSON object")
+    a.set_defaults(func=cmd_analyze)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, LogError, BusOpenError) as e:
+        print(f"hil: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

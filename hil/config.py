@@ -1,0 +1,274 @@
+"""Run configuration: TOML in, validated dataclasses out, before anything starts.
+
+Every problem is a :class:`ConfigError` whose text is one line naming the file,
+the key path and what is wrong. Public key names (users' files depend on them):
+``[loop] rate_hz, duration_s, clock``; ``[plant] model, gravity``;
+``[[plant.links]] mass, length, com, com_angle_deg, inertia, viscous, coulomb``;
+``[plant.payload] mass, at_s``; ``[bus] interface, channel, bitrate``;
+``[[joints]] name, can_id, protocol, motor | p_max, v_max, t_max, kp_max, kd_max,
+torque_limit``; ``[controller] kind, ...``; ``[trajectory] kind, ...``; ``[log] path``.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from firmware_bridge.protocols import PROTOCOLS
+from firmware_bridge.protocols.mit import KD_MAX, KP_MAX, MOTOR_MODELS, MitLimits
+from hil.controllers import CONTROLLERS
+from hil.table import ConfigError, Table
+from hil.trajectories import TRAJECTORIES, Trajectory
+from sim_plant.dynamics import MODELS, Link
+from sim_plant.server import Payload
+
+CLOCKS = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    rate_hz: float
+    duration_s: float
+    clock: str
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def ticks(self) -> int:
+        return int(round(self.duration_s * self.rate_hz))
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    model: str
+    simulated: bool
+    gravity: float  # m/s², along -y of the arm's plane; 0 for a horizontal arm
+    links: list[Link]
+    payload: Payload | None
+    q0_rad: np.ndarray
+    qd0_rad_s: np.ndarray
+    max_step_s: float
+    feedback_delay_s: float
+    coulomb_velocity_rad_s: float
+
+    def build_model(self):
+        return MODELS[self.model](self.links, self.gravity, self.coulomb_velocity_rad_s)
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    interface: str
+    channel: str | int
+    bitrate: int
+
+
+@dataclass(frozen=True)
+class JointConfig:
+    name: str
+    can_id: int
+    protocol: str
+    limits: MitLimits
+    torque_limit_nm: float
+    master_id: int
+    command_timeout_s: float  # the driver's own watchdog (simulated drivers use it)
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    path: Path | None  # None: runs/<config stem>-<start time>.mcap, never overwriting
+    flush_interval_s: float  # at most this much of the log is lost if the process is killed
+
+
+@dataclass(frozen=True)
+class Config:
+    source: Path
+    loop: LoopConfig
+    plant: PlantConfig
+    bus: BusConfig
+    joints: list[JointConfig]
+    controller_kind: str
+    controller_params: Any
+    trajectory: Trajectory
+    log: LogConfig
+    resolved: dict  # every key as used, defaults filled in; stored in the log
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [j.name for j in self.joints]
+
+    @property
+    def torque_limits_nm(self) -> np.ndarray:
+        return np.array([j.torque_limit_nm for j in self.joints])
+
+
+def apply_overrides(raw: dict, overrides: list[str], source: str) -> None:
+    """Apply ``key.path=value`` strings (value in TOML syntax; bare words are strings)."""
+    for item in overrides:
+        path, sep, text = item.partition("=")
+        if not sep or not path.strip():
+            raise ConfigError(f"--set {item!r}: expected key.path=value")
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text
+        keys = path.strip().split(".")
+        node: Any = raw
+        for i, key in enumerate(keys[:-1]):
+            nxt = keys[i + 1]
+            if isinstance(node, list):
+                if not key.isdigit() or int(key) >= len(node):
+                    raise ConfigError(f"--set {path}: no element {key} in {'.'.join(keys[:i]) or 'the config'}")
+                node = node[int(key)]
+            else:
+                node = node.setdefault(key, [] if nxt.isdigit() else {})
+        last = keys[-1]
+        if isinstance(node, list):
+            if not last.isdigit() or int(last) >= len(node):
+                raise ConfigError(f"--set {path}: no element {last} in {'.'.join(keys[:-1])}")
+            node[int(last)] = value
+        elif isinstance(node, dict):
+            node[last] = value
+        else:
+            raise ConfigError(f"--set {path}: {'.'.join(keys[:-1])} is not a table")
+
+
+def load_config(path: str | Path, overrides: list[str] = ()) -> Config:
+    """Read, override and validate a config file. Raises ConfigError (one line)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: cannot read config: {e}") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: invalid TOML: {e}") from None
+    apply_overrides(raw, list(overrides), str(path))
+    return parse_config(raw, path)
+
+
+def parse_config(raw: dict, source: Path) -> Config:
+    root = Table(raw, "", str(source))
+    loop = _loop(root.table("loop", required=True))
+    joint_tables = root.tables("joints", required=True)
+    if not joint_tables:
+        raise root.error("joints", "at least one [[joints]] entry is needed")
+    joints = [_joint(t) for t in joint_tables]
+    names = [j.name for j in joints]
+    for i, name in enumerate(names):
+        if names.index(name) != i:
+            raise joint_tables[i].error("name", f"duplicate joint name {name!r}")
+    ids = [j.can_id for j in joints]
+    for i, cid in enumerate(ids):
+        if ids.index(cid) != i:
+            raise joint_tables[i].error("can_id", f"duplicate CAN ID {cid:#x} (joint {names[ids.index(cid)]!r} has it)")
+    n = len(joints)
+    plant = _plant(root.table("plant", required=True), n)
+    bus = _bus(root.table("bus") or Table({}, "bus", str(source)))
+    if plant.simulated and bus.interface != "virtual":
+        raise root.error("bus.interface", f"a simulated plant runs on the 'virtual' interface, got {bus.interface!r}")
+
+    ct = root.table("controller", required=True)
+    kind = ct.string("kind", choices=CONTROLLERS)
+    params = CONTROLLERS[kind].parse(ct, n, has_model=True)
+    ct.done()
+    tt = root.table("trajectory", required=True)
+    tkind = tt.string("kind", choices=TRAJECTORIES)
+    trajectory = TRAJECTORIES[tkind].parse(tt, n)
+    tt.done()
+    log = _log(root.table("log") or Table({}, "log", str(source)), source)
+    root.done()
+    return Config(source, loop, plant, bus, joints, kind, params, trajectory, log, root.resolved)
+
+
+def _loop(t: Table) -> LoopConfig:
+    cfg = LoopConfig(t.number("rate_hz", 1000.0, min=0.0, max=20000.0, strict_min=True),
+                     t.number("duration_s", 10.0, min=0.0, strict_min=True),
+                     t.string("clock", "lockstep", choices=CLOCKS))
+    if cfg.ticks < 1:
+        raise t.error("duration_s", f"shorter than one period at {cfg.rate_hz:g} Hz")
+    t.done()
+    return cfg
+
+
+def _plant(t: Table, n: int) -> PlantConfig:
+    model = t.string("model", choices=MODELS)
+    simulated = t.boolean("simulated", True)
+    gravity = t.number("gravity", 9.81, min=0.0)
+    links = []
+    link_tables = t.tables("links", required=True)
+    need = MODELS[model].n
+    if len(link_tables) != need:
+        raise t.error("links", f"model {model!r} needs {need} [[plant.links]] entries, got {len(link_tables)}")
+    if need != n:
+        raise t.error("model", f"model {model!r} has {need} joints but {n} [[joints]] are configured")
+    for lt in link_tables:
+        length = lt.number("length", min=0.0, strict_min=True)
+        links.append(Link(
+            mass=lt.number("mass", min=0.0, strict_min=True), length=length,
+            com=lt.number("com", min=0.0),
+            com_angle_rad=math.radians(lt.number("com_angle_deg", 0.0, min=-180.0, max=180.0)),
+            inertia=lt.number("inertia", 0.0, min=0.0), viscous=lt.number("viscous", 0.0, min=0.0),
+            coulomb=lt.number("coulomb", 0.0, min=0.0)))
+        lt.done()
+    payload = None
+    pt = t.table("payload")
+    if pt is not None:
+        payload = Payload(pt.number("mass", min=0.0, strict_min=True), pt.number("at_s", 0.0, min=0.0))
+        pt.done()
+    max_step = t.number("max_step_s", 5e-4, min=1e-6, max=0.01)
+    cfg = PlantConfig(model, simulated, gravity, links, payload,
+                      t.per_joint("q0_rad", n, 0.0), t.per_joint("qd0_rad_s", n, 0.0), max_step,
+                      t.number("feedback_delay_s", 0.0, min=0.0, max=1.0),
+                      t.number("coulomb_velocity_rad_s", 0.01, min=0.0, strict_min=True))
+    t.done()
+    return cfg
+
+
+def _bus(t: Table) -> BusConfig:
+    interface = t.string("interface", "virtual", choices=can.VALID_INTERFACES)
+    cfg = BusConfig(interface, t.string_or_integer("channel", "hil0"), t.integer("bitrate", 1_000_000, min=10_000, max=8_000_000))
+    t.done()
+    return cfg
+
+
+def _joint(t: Table) -> JointConfig:
+    name = t.string("name")
+    can_id = t.integer("can_id", min=1, max=0x7FF)
+    protocol = t.string("protocol", "mit", choices=PROTOCOLS)
+    motor = t.string("motor", None, choices=MOTOR_MODELS)
+    base = MOTOR_MODELS.get(motor)
+    fields = {}
+    for key in ("p_max", "v_max", "t_max"):
+        fields[key] = t.number(key, getattr(base, key) if base else None, min=0.0, strict_min=True)
+        if fields[key] is None:
+            raise t.error(key, f"missing: give motor (one of {', '.join(MOTOR_MODELS)}) or p_max, v_max and t_max")
+    fields["kp_max"] = t.number("kp_max", base.kp_max if base else KP_MAX, min=0.0, strict_min=True)
+    fields["kd_max"] = t.number("kd_max", base.kd_max if base else KD_MAX, min=0.0, strict_min=True)
+    limits = MitLimits(**fields)
+    torque_limit = t.number("torque_limit", limits.t_max, min=0.0, strict_min=True)
+    if torque_limit > limits.t_max:
+        raise t.error("torque_limit", f"{torque_limit:g} N·m exceeds the motor's t_max of {limits.t_max:g} N·m")
+    master_id = t.integer("master_id", 0, min=0, max=0x7FF)
+    if master_id == can_id:
+        raise t.error("master_id", f"equals can_id {can_id:#x}; replies would look like commands")
+    cfg = JointConfig(name, can_id, protocol, limits, torque_limit, master_id,
+                      t.number("command_timeout_s", 0.1, min=0.0))
+    t.done()
+    return cfg
+
+
+def _log(t: Table, source: Path) -> LogConfig:
+    path = t.string("path", None)
+    cfg = LogConfig(Path(path) if path else None, t.number("flush_interval_s", 0.5, min=0.01, max=1.0))
+    t.done()
+    return cfg

@@ -1,0 +1,18 @@
+"""Controllers, one module per law, discovered from a registry.
+
+A user adds a law by subclassing :class:`Controller` and calling
+:func:`register_controller` before the config is loaded.
+"""
+from hil.controllers.base import Controller, ControllerContext
+from hil.controllers.pd import PD
+from hil.controllers.pid import PID
+
+CONTROLLERS: dict[str, type[Controller]] = {"pd": PD, "pid": PID}
+
+
+def register_controller(kind: str, cls: type[Controller]) -> None:
+    """Make ``[controller] kind = kind`` build controllers of class ``cls``."""
+    CONTROLLERS[kind] = cls
+
+
+__all__ = ["CONTROLLERS", "Controller", "ControllerContext", "register_controller"]

@@ -1,0 +1,41 @@
+"""Controller contract: a pure computation, state and reference in, torque out.
+
+A controller does no I/O and reads no clock; it may keep internal state
+(integrators, parameter estimates) advanced by exactly ``ctx.dt_s`` per call.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hil.signals import ControlOutput, JointState, Reference
+from hil.table import Table
+
+
+@dataclass(frozen=True)
+class ControllerContext:
+    n: int  # joints
+    dt_s: float  # loop period
+    torque_limit_nm: np.ndarray  # per joint, as the safety layer enforces it
+    model: Any = None  # the nominal arm model (sim_plant.dynamics.ArmModel) or None
+
+
+class Controller(ABC):
+    #: names of the per-joint internals update() returns (logged on /controller)
+    internals: tuple[str, ...] = ()
+
+    @classmethod
+    @abstractmethod
+    def parse(cls, t: Table, n: int, has_model: bool) -> Any:
+        """Validate this controller's keys of ``[controller]``; return its parameters."""
+
+    @abstractmethod
+    def __init__(self, params: Any, ctx: ControllerContext):
+        ...
+
+    @abstractmethod
+    def update(self, state: JointState, ref: Reference) -> ControlOutput:
+        """Torque [N·m] for this tick. Called once per tick, in order."""

@@ -1,0 +1,58 @@
+"""Independent-joint PID with conditional-integration anti-windup.
+
+    e   = q_d - q
+    tau = K_P e + K_I int(e) dt + K_D (q_d' - q')
+
+The derivative acts on the measured velocity (no differentiated noise). The
+integrator holds whenever the unclamped output already exceeds the joint's
+torque limit and the error would push it further (conditional integration), and
+K_I int(e) is kept within ``i_limit_nm``; so saturation does not wind it up.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.controllers.base import Controller, ControllerContext
+from hil.signals import ControlOutput, JointState, Reference
+from hil.table import Table
+
+
+@dataclass(frozen=True)
+class PIDParams:
+    K_P: np.ndarray
+    K_I: np.ndarray  # N·m/(rad·s)
+    K_D: np.ndarray
+    i_limit_nm: np.ndarray  # bound on the integral term's torque (inf: none)
+
+
+class PID(Controller):
+    internals = ("integral_rad_s", "tau_i")
+
+    @classmethod
+    def parse(cls, t: Table, n: int, has_model: bool) -> PIDParams:
+        i_limit = t.per_joint("i_limit_nm", n, None, min=0.0)
+        return PIDParams(t.per_joint("kp", n, min=0.0), t.per_joint("ki", n, min=0.0),
+                         t.per_joint("kd", n, min=0.0), np.full(n, np.inf) if i_limit is None else i_limit)
+
+    def __init__(self, params: PIDParams, ctx: ControllerContext):
+        self.p = params
+        self.dt = ctx.dt_s
+        self.limit = ctx.torque_limit_nm
+        self.integral = np.zeros(ctx.n)  # rad·s
+        with np.errstate(divide="ignore"):
+            self.integral_bound = np.where(params.K_I > 0, params.i_limit_nm / params.K_I, np.inf)
+
+    def update(self, state: JointState, ref: Reference) -> ControlOutput:
+        p = self.p
+        e = ref.q_d - state.q
+        e_dot = ref.qd_d - state.qd
+        candidate = np.clip(self.integral + e * self.dt, -self.integral_bound, self.integral_bound)
+        tau = p.K_P * e + p.K_I * candidate + p.K_D * e_dot
+        # Anti-windup: integrate only where that does not deepen saturation.
+        winding = (np.abs(tau) > self.limit) & (np.sign(e) == np.sign(tau))
+        self.integral = np.where(winding, self.integral, candidate)
+        tau_i = p.K_I * self.integral
+        return ControlOutput(p.K_P * e + tau_i + p.K_D * e_dot,
+                             {"integral_rad_s": self.integral, "tau_i": tau_i})

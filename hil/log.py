@@ -1,0 +1,157 @@
+"""MCAP log of every tick: JSON messages with JSON-Schema schemas (Foxglove opens it as is).
+
+Channels, one message per tick unless noted (arrays are in joint order)::
+
+    /joint_state  position_rad, velocity_rad_s, torque_nm, age_ticks
+    /reference    position_rad, velocity_rad_s, acceleration_rad_s2
+    /command      requested_nm, torque_nm, clamped
+    /controller   the controller's internals (names depend on the law)
+    /timing       tick, scheduled_s, start_s, lateness_us, read_us, control_us,
+                  write_us, compute_us, log_us (of the previous tick), overrun
+    /events       t_s, kind, message  (when something happens)
+
+Every message has ``t_s`` (run time). Log time is the run's start (Unix epoch)
+plus t_s. The resolved config is the metadata record ``hil.config``.
+
+The file is flushed (and fsynced) every ``flush_interval_s`` of wall time, so a
+killed process loses at most that much. With ``threaded=True`` (realtime runs)
+encoding and writing happen on a writer thread and :meth:`McapLog.tick` only
+enqueues; if the writer falls behind by more than ``max_backlog`` ticks, ticks
+are dropped, counted, and reported as an event and in :attr:`dropped_ticks`.
+"""
+from __future__ import annotations
+
+import collections
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import orjson
+from mcap.writer import CompressionType, Writer
+
+PER_TICK_TOPICS = ("/joint_state", "/reference", "/command", "/controller", "/timing")
+_NUM = {"type": "number"}
+_NUMS = {"type": "array", "items": _NUM}
+_BOOLS = {"type": "array", "items": {"type": "boolean"}}
+_OPT = orjson.OPT_SERIALIZE_NUMPY
+
+
+def _schema(title: str, props: dict) -> bytes:
+    props = {"t_s": _NUM, **props}
+    return orjson.dumps({"title": title, "type": "object", "properties": props, "required": list(props)})
+
+
+class McapLog:
+    def __init__(self, path: Path, config: dict, joint_names: list[str], controller_internals: tuple[str, ...],
+                 flush_interval_s: float = 0.5, threaded: bool = False, max_backlog: int = 20000):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._file = open(path, "wb")
+        self._w = Writer(self._file, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library="hil")
+        self.start_ns = time.time_ns()
+        self.flush_interval_s = flush_interval_s
+        self._last_flush = time.monotonic()
+        self.internals = controller_internals
+        specs = {
+            "/joint_state": ("hil.JointState", {"position_rad": _NUMS, "velocity_rad_s": _NUMS,
+                                                "torque_nm": _NUMS, "age_ticks": _NUMS}),
+            "/reference": ("hil.Reference", {"position_rad": _NUMS, "velocity_rad_s": _NUMS,
+                                             "acceleration_rad_s2": _NUMS}),
+            "/command": ("hil.Command", {"requested_nm": _NUMS, "torque_nm": _NUMS, "clamped": _BOOLS}),
+            "/controller": ("hil.ControllerInternals", {name: _NUMS for name in controller_internals}),
+            "/timing": ("hil.Timing", {k: _NUM for k in ("tick", "scheduled_s", "start_s", "lateness_us", "read_us",
+                                                           "control_us", "write_us", "compute_us", "log_us")}
+                        | {"overrun": {"type": "boolean"}}),
+            "/events": ("hil.Event", {"kind": {"type": "string"}, "message": {"type": "string"}}),
+        }
+        self._ch = {}
+        for topic, (name, props) in specs.items():
+            sid = self._w.register_schema(name=name, encoding="jsonschema", data=_schema(name, props))
+            self._ch[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid,
+                                                       metadata={"joints": ",".join(joint_names)})
+        self._w.add_metadata("hil.config", {"json": orjson.dumps(config).decode(),
+                                            "joints": ",".join(joint_names)})
+        self.ticks_written = 0
+        self.dropped_ticks = 0
+        self.events: list[tuple[float, str, str]] = []
+        self._threaded = threaded
+        self._max_backlog = max_backlog
+        self._queue: collections.deque = collections.deque()
+        self._lock = threading.Lock()  # the writer is touched by the writer thread and close()
+        self._closing = threading.Event()
+        self._thread = None
+        if threaded:
+            self._thread = threading.Thread(target=self._drain_forever, name="mcap-writer", daemon=True)
+            self._thread.start()
+
+    # -- producers (the loop; events may come from other threads) ---------
+    def tick(self, t_s: float, k: int, state, ref, requested, cmd, internals: dict, timing: dict) -> None:
+        item = ("tick", t_s, k, state, ref, requested, cmd, internals, timing)
+        if not self._threaded:
+            self._write(item)
+        elif len(self._queue) < self._max_backlog:
+            self._queue.append(item)
+        else:
+            self.dropped_ticks += 1
+
+    def event(self, t_s: float, kind: str, message: str) -> None:
+        """Events are never dropped."""
+        self.events.append((t_s, kind, message))
+        item = ("event", t_s, kind, message)
+        if self._threaded:
+            self._queue.append(item)
+        else:
+            self._write(item)
+
+    # -- the writer --------------------------------------------------------
+    def _add(self, topic: str, t_s: float, payload: dict) -> None:
+        t_ns = self.start_ns + int(round(t_s * 1e9))
+        self._w.add_message(self._ch[topic], log_time=t_ns, publish_time=t_ns, data=orjson.dumps(payload, option=_OPT))
+
+    def _write(self, item) -> None:
+        with self._lock:
+            if item[0] == "event":
+                _, t_s, kind, message = item
+                self._add("/events", t_s, {"t_s": t_s, "kind": kind, "message": message})
+            else:
+                _, t_s, k, state, ref, requested, cmd, internals, timing = item
+                self._add("/joint_state", t_s, {"t_s": t_s, "position_rad": state.q, "velocity_rad_s": state.qd,
+                                                "torque_nm": state.tau_meas, "age_ticks": state.age_ticks})
+                self._add("/reference", t_s, {"t_s": t_s, "position_rad": ref.q_d, "velocity_rad_s": ref.qd_d,
+                                              "acceleration_rad_s2": ref.qdd_d})
+                self._add("/command", t_s, {"t_s": t_s, "requested_nm": requested, "torque_nm": cmd.tau_nm,
+                                            "clamped": cmd.clamped})
+                self._add("/controller", t_s, {"t_s": t_s, **{n: internals[n] for n in self.internals}})
+                self._add("/timing", t_s, {"t_s": t_s, "tick": k, **timing})
+                self.ticks_written += 1
+            now = time.monotonic()
+            if now - self._last_flush >= self.flush_interval_s:
+                self._flush(now)
+
+    def _flush(self, now: float) -> None:
+        self._w.flush()
+        os.fsync(self._file.fileno())
+        self._last_flush = now
+
+    def _drain_forever(self) -> None:
+        while True:
+            while self._queue:
+                self._write(self._queue.popleft())
+            if self._closing.is_set() and not self._queue:
+                return
+            time.sleep(0.002)
+
+    def close(self) -> None:
+        """Write everything queued, finish the file (summary and index) and close it."""
+        if self._thread is not None:
+            self._closing.set()
+            self._thread.join()
+        if self.dropped_ticks:
+            self._write(("event", self.events[-1][0] if self.events else 0.0, "log_overflow",
+                         f"{self.dropped_ticks} ticks dropped: the disk did not keep up"))
+        with self._lock:
+            self._w.finish()
+            self._file.close()

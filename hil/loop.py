@@ -1,0 +1,58 @@
+"""The fixed-rate loop: feedback -> reference -> controller -> safety -> command -> log."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from hil.arm import ArmIO
+from hil.clock import Clock
+from hil.controllers.base import Controller
+from hil.log import McapLog
+from hil.safety import TorqueClamp
+from hil.trajectories import Trajectory
+
+
+@dataclass
+class LoopResult:
+    ticks: int = 0
+    overruns: int = 0
+    stop_reason: str = "completed"
+
+
+class ControllerFault(Exception):
+    """The controller produced a non-finite torque; the loop stopped safely."""
+
+
+def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, controller: Controller,
+             safety: TorqueClamp, log: McapLog, progress=None) -> LoopResult:
+    """Run ``n_ticks`` ticks. Exceptions propagate after the tick is logged; the
+    caller stops the drivers (see :func:`hil.runner.run`)."""
+    res = LoopResult()
+    us = 1e6
+    log_us = 0.0
+    for k in range(n_ticks):
+        t_k = clock.wait_tick(k)
+        t0 = time.perf_counter()
+        state = arm.read()
+        t1 = time.perf_counter()
+        ref = trajectory.sample(t_k)
+        out = controller.update(state, ref)
+        cmd = safety.apply(out.tau)
+        t2 = time.perf_counter()
+        arm.write(cmd.tau_nm)
+        t3 = time.perf_counter()
+        overrun = clock.overran(k)
+        res.overruns += overrun
+        log.tick(t_k, k, state, ref, out.tau, cmd, out.internals, {
+            "scheduled_s": t_k, "start_s": t0 - clock.wall_t0, "lateness_us": clock.lateness_s(k) * us,
+            "read_us": (t1 - t0) * us, "control_us": (t2 - t1) * us, "write_us": (t3 - t2) * us,
+            "compute_us": (t3 - t0) * us, "log_us": log_us, "overrun": overrun})
+        log_us = (time.perf_counter() - t3) * us
+        res.ticks = k + 1
+        if cmd.non_finite:
+            log.event(t_k, "controller_fault", "non-finite torque from the controller; stopping")
+            raise ControllerFault(f"controller produced a non-finite torque at t = {t_k:.6f} s")
+        if progress is not None:
+            progress(k)
+    return res
+

@@ -1,0 +1,162 @@
+"""Builds a run from its config and runs it: the one place that knows whether the
+drivers are simulated (by configuration only)."""
+from __future__ import annotations
+
+import dataclasses
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from firmware_bridge.joint_bus import JointBus
+from firmware_bridge.protocols import PROTOCOLS
+from firmware_bridge.transport import open_can_bus
+from hil.arm import ArmIO
+from hil.clock import LockstepClock, RealtimeClock
+from hil.config import Config, ConfigError
+from hil.controllers import CONTROLLERS, ControllerContext
+from hil.log import McapLog
+from hil.loop import LoopResult, run_loop
+from hil.safety import TorqueClamp
+from sim_plant.drivers import SIM_DRIVERS
+from sim_plant.server import PlantServer
+
+
+@dataclass
+class RunResult:
+    log_path: Path
+    loop: LoopResult
+    wall_s: float
+    dropped_ticks: int
+
+
+def default_log_path(cfg: Config) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    path = Path("runs") / f"{cfg.source.stem}-{stamp}.mcap"
+    i = 1
+    while path.exists():
+        path = Path("runs") / f"{cfg.source.stem}-{stamp}-{i}.mcap"
+        i += 1
+    return path
+
+
+def with_overrides(cfg: Config, clock: str | None = None, duration_s: float | None = None) -> Config:
+    """The config with the CLI's --clock / --duration applied (and recorded in ``resolved``)."""
+    loop = cfg.loop
+    if clock is not None:
+        loop = dataclasses.replace(loop, clock=clock)
+    if duration_s is not None:
+        if not duration_s > 0:
+            raise ConfigError(f"--duration: must be > 0, got {duration_s:g}")
+        loop = dataclasses.replace(loop, duration_s=duration_s)
+    resolved = {**cfg.resolved, "loop": {**cfg.resolved["loop"], "clock": loop.clock, "duration_s": loop.duration_s}}
+    return dataclasses.replace(cfg, loop=loop, resolved=resolved)
+
+
+class Progress:
+    """A line on stderr every few seconds of wall time, for runs longer than that."""
+
+    def __init__(self, n_ticks: int, period_s: float, every_s: float = 2.0, stream=sys.stderr):
+        self.n, self.period, self.every, self.stream = n_ticks, period_s, every_s, stream
+        self.t0 = self.next = time.monotonic() + every_s
+
+    def __call__(self, k: int) -> None:
+        if k % 256 == 0 and (now := time.monotonic()) >= self.next:
+            self.next = now + self.every
+            self.stream.write(f"  t = {k * self.period:8.2f} / {self.n * self.period:.2f} s ({100 * k / self.n:3.0f}%)\n")
+            self.stream.flush()
+
+
+def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResult:
+    """Run the loop for ``cfg``; always ends with every driver stopped and the log closed."""
+    log_path = out or cfg.log.path or default_log_path(cfg)
+    period = cfg.loop.period_s
+    lockstep = cfg.loop.clock == "lockstep"
+    if lockstep and not cfg.plant.simulated:
+        raise ConfigError(f"{cfg.source}: loop.clock: lockstep needs a simulated plant ([plant] simulated = true)")
+    model = cfg.plant.build_model()
+    bus = open_can_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
+    plant_bus = plant = plant_thread = None
+    stop_plant = threading.Event()
+    try:
+        drivers = [PROTOCOLS[j.protocol](j.can_id, j.limits, j.master_id) for j in cfg.joints]
+        arm = ArmIO(JointBus(bus, drivers), cfg.joint_names)
+        if cfg.plant.simulated:
+            plant_bus = can.Bus(interface="virtual", channel=cfg.bus.channel, receive_own_messages=False)
+            sim_drivers = [SIM_DRIVERS[j.protocol](j.can_id, j.limits, j.master_id, j.command_timeout_s)
+                           for j in cfg.joints]
+            p = cfg.plant
+            plant = PlantServer(model, sim_drivers, plant_bus, p.q0_rad, p.qd0_rad_s, p.max_step_s,
+                                p.feedback_delay_s, p.payload)
+        clock = LockstepClock(period, plant.step_to) if lockstep else RealtimeClock(period)
+        ctx = ControllerContext(len(cfg.joints), period, cfg.torque_limits_nm, model)
+        controller = CONTROLLERS[cfg.controller_kind](cfg.controller_params, ctx)
+        log = McapLog(log_path, cfg.resolved, cfg.joint_names, controller.internals,
+                      cfg.log.flush_interval_s, threaded=not lockstep)
+        if plant is not None:
+            plant.on_event = log.event
+            if not lockstep:
+                plant_thread = threading.Thread(target=plant.serve_realtime, args=(stop_plant,),
+                                                name="sim-plant", daemon=True)
+                plant_thread.start()
+        old_switch = sys.getswitchinterval()
+        if not lockstep:
+            # A thread holding the GIL would otherwise delay the loop's wake-up by up to 5 ms.
+            sys.setswitchinterval(5e-5)
+        wall0 = time.perf_counter()
+        result = LoopResult(stop_reason="not started")
+        try:
+            arm.enable(clock)
+            clock.start()
+            log.event(0.0, "start", f"{cfg.controller_kind} on {len(cfg.joints)} joints, "
+                                    f"{cfg.loop.rate_hz:g} Hz {cfg.loop.clock}")
+            prog = Progress(cfg.loop.ticks, period) if progress else None
+            with _stop_on_sigterm():
+                result = run_loop(cfg.loop.ticks, clock, arm, cfg.trajectory, controller,
+                                  TorqueClamp(cfg.torque_limits_nm), log, prog)
+        except KeyboardInterrupt:
+            result.stop_reason = "interrupted"
+            log.event(result.ticks * period, "stop", "interrupted (SIGINT/SIGTERM); drivers stopped")
+            raise
+        except Exception as e:
+            result.stop_reason = f"error: {e}"
+            log.event(result.ticks * period, "stop", f"stopped on error: {e}")
+            raise
+        else:
+            log.event(result.ticks * period, "stop", f"completed {result.ticks} ticks")
+        finally:
+            arm.stop()
+            clock.settle(0.0)  # let the drivers take the stop frames
+            sys.setswitchinterval(old_switch)
+            stop_plant.set()
+            if plant_thread is not None:
+                plant_thread.join()
+            log.close()
+        return RunResult(log_path, result, time.perf_counter() - wall0, log.dropped_ticks)
+    finally:
+        bus.shutdown()
+        if plant_bus is not None:
+            plant_bus.shutdown()
+
+
+class _stop_on_sigterm:
+    """Turn SIGTERM into KeyboardInterrupt in the main thread, so it stops like Ctrl-C."""
+
+    def __enter__(self):
+        self.old = None
+        if threading.current_thread() is threading.main_thread():
+            self.old = signal.signal(signal.SIGTERM, self._raise)
+        return self
+
+    @staticmethod
+    def _raise(signum, frame):
+        raise KeyboardInterrupt
+
+    def __exit__(self, *exc):
+        if self.old is not None:
+            signal.signal(signal.SIGTERM, self.old)
+        return False

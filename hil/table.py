@@ -1,0 +1,134 @@
+"""Checked access to one TOML table: every problem names its key path, one line."""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+REQUIRED = object()
+
+
+class ConfigError(Exception):
+    """A config problem; ``str()`` is the one line shown to the user."""
+
+
+def _type_name(value: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
+
+
+class Table:
+    """A TOML table being validated. Reads mark keys used; :meth:`done` rejects the rest."""
+
+    def __init__(self, data: dict, path: str, source: str):
+        self.data, self.path, self.source = data, path, source
+        self._used: set[str] = set()
+        #: every key read, with defaults filled in: the config as it was used
+        self.resolved: dict = {}
+
+    def key(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def error(self, key: str, problem: str) -> ConfigError:
+        return ConfigError(f"{self.source}: {self.key(key)}: {problem}")
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def _keep(self, key: str, value: Any) -> Any:
+        if value is not None:
+            self.resolved[key] = value.tolist() if isinstance(value, np.ndarray) else value
+        return value
+
+    def _raw(self, key: str, default: Any) -> Any:
+        self._used.add(key)
+        if key not in self.data:
+            if default is REQUIRED:
+                raise ConfigError(f"{self.source}: {self.key(key)}: missing (required)")
+            return default
+        return self.data[key]
+
+    def number(self, key: str, default: Any = REQUIRED, *, min: float | None = None,
+               max: float | None = None, strict_min: bool = False) -> float:
+        v = self._raw(key, default)
+        if v is None:
+            return v
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.error(key, f"expected a number, got {_type_name(v)}")
+        return self._keep(key, self._check_range(key, float(v), min, max, strict_min))
+
+    def integer(self, key: str, default: Any = REQUIRED, *, min: int | None = None, max: int | None = None) -> int:
+        v = self._raw(key, default)
+        if v is None:
+            return v
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.error(key, f"expected an integer, got {_type_name(v)}")
+        return self._keep(key, int(self._check_range(key, v, min, max, False)))
+
+    def string(self, key: str, default: Any = REQUIRED, *, choices: Any = None) -> str:
+        v = self._raw(key, default)
+        if v is None:
+            return v
+        if not isinstance(v, str):
+            raise self.error(key, f"expected a string, got {_type_name(v)}")
+        if choices is not None and v not in choices:
+            raise self.error(key, f"unknown value {v!r}; expected one of {', '.join(sorted(choices))}")
+        return self._keep(key, v)
+
+    def string_or_integer(self, key: str, default: Any = REQUIRED) -> str | int:
+        v = self._raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, (str, int)):
+            raise self.error(key, f"expected a string or an integer, got {_type_name(v)}")
+        return self._keep(key, v)
+
+    def boolean(self, key: str, default: Any = REQUIRED) -> bool:
+        v = self._raw(key, default)
+        if not isinstance(v, bool):
+            raise self.error(key, f"expected true or false, got {_type_name(v)}")
+        return self._keep(key, v)
+
+    def per_joint(self, key: str, n: int, default: Any = REQUIRED, *, min: float | None = None,
+                  max: float | None = None, strict_min: bool = False) -> np.ndarray:
+        """A number for every joint: an array of ``n`` numbers, or one number for all."""
+        v = self._raw(key, default)
+        if v is None:
+            return None
+        values = v if isinstance(v, list) else [v]
+        if isinstance(v, list) and len(v) != n:
+            raise self.error(key, f"expected {n} values (one per joint), got {len(v)}")
+        out = []
+        for x in values:
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise self.error(key, f"expected a number or an array of {n} numbers, got {_type_name(x)}")
+            out.append(self._check_range(key, float(x), min, max, strict_min))
+        return self._keep(key, np.array(out * n if not isinstance(v, list) else out, dtype=float))
+
+    def table(self, key: str, required: bool = False) -> Table | None:
+        v = self._raw(key, REQUIRED if required else None)
+        if v is None:
+            return None
+        if not isinstance(v, dict):
+            raise self.error(key, f"expected a table, got {_type_name(v)}")
+        sub = Table(v, self.key(key), self.source)
+        self.resolved[key] = sub.resolved
+        return sub
+
+    def tables(self, key: str, required: bool = False) -> list[Table]:
+        v = self._raw(key, REQUIRED if required else [])
+        if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
+            raise self.error(key, f"expected an array of tables ([[{self.key(key)}]]), got {_type_name(v)}")
+        subs = [Table(x, f"{self.key(key)}[{i}]", self.source) for i, x in enumerate(v)]
+        self.resolved[key] = [sub.resolved for sub in subs]
+        return subs
+
+    def done(self) -> None:
+        unknown = sorted(set(self.data) - self._used)
+        if unknown:
+            raise self.error(unknown[0], "unknown key")
+
+    def _check_range(self, key, v, lo, hi, strict_min):
+        if lo is not None and (v <= lo if strict_min else v < lo):
+            raise self.error(key, f"must be {'>' if strict_min else '>='} {lo:g}, got {v:g}")
+        if hi is not None and v > hi:
+            raise self.error(key, f"must be <= {hi:g}, got {v:g}")
+        return v

@@ -1,0 +1,111 @@
+"""Joint-space references q_d(t), q_d'(t), q_d''(t), per joint, discovered from a registry.
+
+Kinds: ``step`` (set-point), ``one_minus_cos`` (q_d = offset + A (1 - cos 2 pi f t),
+which starts at rest at the offset), ``sine`` and ``min_jerk`` (point to point,
+zero velocity and acceleration at both ends). Every parameter takes one number
+per joint or one number for all joints.
+"""
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from hil.signals import Reference
+from hil.table import Table
+
+
+class Trajectory(ABC):
+    @classmethod
+    @abstractmethod
+    def parse(cls, t: Table, n: int) -> Trajectory:
+        """Validate the keys of ``[trajectory]`` and build the trajectory."""
+
+    @abstractmethod
+    def sample(self, t_s: float) -> Reference:
+        """The reference at time ``t_s`` [s] of the run."""
+
+    def largest_step_rad(self) -> float | None:
+        """For set-point moves, the largest commanded change of any joint; else None."""
+        return None
+
+
+class Step(Trajectory):
+    """q_d = initial_rad before at_s, target_rad from at_s on."""
+
+    def __init__(self, initial_rad: np.ndarray, target_rad: np.ndarray, at_s: float):
+        self.initial, self.target, self.at_s = initial_rad, target_rad, at_s
+        self._zero = np.zeros_like(target_rad)
+
+    @classmethod
+    def parse(cls, t: Table, n: int) -> Step:
+        return cls(t.per_joint("initial_rad", n, 0.0), t.per_joint("target_rad", n), t.number("at_s", 0.0, min=0.0))
+
+    def sample(self, t_s: float) -> Reference:
+        return Reference(self.target if t_s >= self.at_s else self.initial, self._zero, self._zero)
+
+    def largest_step_rad(self) -> float:
+        return float(np.max(np.abs(self.target - self.initial)))
+
+
+class OneMinusCos(Trajectory):
+    def __init__(self, offset_rad: np.ndarray, amplitude_rad: np.ndarray, frequency_hz: np.ndarray):
+        self.offset, self.A, self.w = offset_rad, amplitude_rad, 2.0 * math.pi * frequency_hz
+
+    @classmethod
+    def parse(cls, t: Table, n: int) -> OneMinusCos:
+        return cls(t.per_joint("offset_rad", n, 0.0), t.per_joint("amplitude_rad", n),
+                   t.per_joint("frequency_hz", n, min=0.0))
+
+    def sample(self, t_s: float) -> Reference:
+        wt = self.w * t_s
+        return Reference(self.offset + self.A * (1.0 - np.cos(wt)), self.A * self.w * np.sin(wt),
+                         self.A * self.w**2 * np.cos(wt))
+
+
+class Sine(Trajectory):
+    def __init__(self, offset_rad, amplitude_rad, frequency_hz, phase_rad):
+        self.offset, self.A, self.w, self.phase = offset_rad, amplitude_rad, 2.0 * math.pi * frequency_hz, phase_rad
+
+    @classmethod
+    def parse(cls, t: Table, n: int) -> Sine:
+        return cls(t.per_joint("offset_rad", n, 0.0), t.per_joint("amplitude_rad", n),
+                   t.per_joint("frequency_hz", n, min=0.0), t.per_joint("phase_rad", n, 0.0))
+
+    def sample(self, t_s: float) -> Reference:
+        arg = self.w * t_s + self.phase
+        return Reference(self.offset + self.A * np.sin(arg), self.A * self.w * np.cos(arg),
+                         -self.A * self.w**2 * np.sin(arg))
+
+
+class MinJerk(Trajectory):
+    """s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5, tau = (t - at_s) / duration_s in [0, 1]."""
+
+    def __init__(self, start_rad, target_rad, duration_s: float, at_s: float):
+        self.start, self.delta, self.T, self.at_s = start_rad, target_rad - start_rad, duration_s, at_s
+
+    @classmethod
+    def parse(cls, t: Table, n: int) -> MinJerk:
+        return cls(t.per_joint("start_rad", n, 0.0), t.per_joint("target_rad", n),
+                   t.number("duration_s", min=0.0, strict_min=True), t.number("at_s", 0.0, min=0.0))
+
+    def sample(self, t_s: float) -> Reference:
+        tau = min(max((t_s - self.at_s) / self.T, 0.0), 1.0)
+        s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+        ds = 30.0 * tau**2 * (1.0 - tau) ** 2 / self.T
+        dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / self.T**2
+        return Reference(self.start + s * self.delta, ds * self.delta, dds * self.delta)
+
+    def largest_step_rad(self) -> float:
+        return float(np.max(np.abs(self.delta)))
+
+
+TRAJECTORIES: dict[str, type[Trajectory]] = {
+    "step": Step, "one_minus_cos": OneMinusCos, "sine": Sine, "min_jerk": MinJerk,
+}
+
+
+def register_trajectory(kind: str, cls: type[Trajectory]) -> None:
+    """Make ``[trajectory] kind = kind`` build trajectories of class ``cls``."""
+    TRAJECTORIES[kind] = cls

@@ -1,0 +1,1 @@
+"""Physics behind the same wire: arm dynamics and simulated motor drivers."""

@@ -1,0 +1,65 @@
+"""Simulated MIT-mode driver (Mini-Cheetah / CubeMars AK firmware behaviour).
+
+It answers every frame addressed to it (commands and the three special frames)
+with one reply, ignores commands until it is in motor mode, runs
+``tau = kp (p_des - p) + kd (v_des - v) + t_ff`` clamped to ±T_MAX as its fast
+inner loop, and turns torque off when no command has arrived for
+``command_timeout_s`` (0 disables the timeout). Frames go through the same codec
+as the host side, so both ends quantise exactly as the firmware does.
+"""
+from __future__ import annotations
+
+import can
+
+from firmware_bridge.protocols.base import Feedback
+from firmware_bridge.protocols.mit import (
+    ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO, MitCommand, MitLimits, pack_reply, unpack_command,
+)
+from sim_plant.drivers.base import SimDriver
+
+_ZERO = MitCommand(0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+class SimMitDriver(SimDriver):
+    def __init__(self, can_id: int, limits: MitLimits, master_id: int = 0,
+                 command_timeout_s: float = 0.1, temperature_c: float = 30.0):
+        self.can_id = can_id
+        self.limits = limits
+        self.master_id = master_id
+        self.command_timeout_s = command_timeout_s
+        self.temperature_c = temperature_c
+        self.listen_ids = frozenset({can_id})
+        self.enabled = False
+        self.cmd = _ZERO
+        self.last_command_t = float("-inf")
+        self.zero_offset_rad = 0.0
+
+    def receive(self, msg: can.Message, t: float, q: float, qd: float) -> bool:
+        data = bytes(msg.data)
+        if data == ENTER_MOTOR_MODE:
+            self.enabled, self.cmd = True, _ZERO
+        elif data == EXIT_MOTOR_MODE:
+            self.enabled, self.cmd = False, _ZERO
+        elif data == SET_ZERO:
+            self.zero_offset_rad = q
+        else:
+            cmd = unpack_command(data, self.limits)
+            if cmd is None:
+                return False  # malformed: a real driver drops it silently
+            if self.enabled:
+                self.cmd, self.last_command_t = cmd, t
+        return True
+
+    def torque(self, t: float, q: float, qd: float) -> float:
+        if not self.enabled:
+            return 0.0
+        if self.command_timeout_s > 0.0 and t - self.last_command_t > self.command_timeout_s:
+            return 0.0
+        c = self.cmd
+        tau = c.kp * (c.p_des - (q - self.zero_offset_rad)) + c.kd * (c.v_des - qd) + c.t_ff
+        return min(max(tau, -self.limits.t_max), self.limits.t_max)
+
+    def reply(self, q: float, qd: float, torque_nm: float) -> can.Message:
+        fb = Feedback(q - self.zero_offset_rad, qd, torque_nm, self.temperature_c, 0)
+        return can.Message(arbitration_id=self.master_id, data=pack_reply(self.can_id, fb, self.limits),
+                           is_extended_id=False)

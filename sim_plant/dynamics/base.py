@@ -1,0 +1,96 @@
+"""Arm model contract: H(q) q'' + C(q, q') q' + D q' + F_c sgn(q') + g(q) = tau (paper eq. 9)."""
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class Link:
+    """One rigid link. The centre of mass sits ``com`` [m] from the joint axis at
+    ``com_angle_rad`` off the link axis (counter-clockwise positive, like q)."""
+
+    mass: float  # kg
+    length: float  # m
+    com: float  # m
+    com_angle_rad: float = 0.0
+    inertia: float = 0.0  # kg·m², about the centre of mass, normal to the plane
+    viscous: float = 0.0  # N·m·s/rad
+    coulomb: float = 0.0  # N·m
+
+    def with_tip_mass(self, mass: float) -> Link:
+        """The equivalent rigid link after a point mass [kg] attaches at its tip."""
+        if mass == 0.0:
+            return self
+        r = np.array([self.com * math.cos(self.com_angle_rad), self.com * math.sin(self.com_angle_rad)])
+        tip = np.array([self.length, 0.0])
+        m_new = self.mass + mass
+        r_new = (self.mass * r + mass * tip) / m_new
+        # Parallel-axis theorem for both bodies about the new centre of mass.
+        inertia = self.inertia + self.mass * float(np.sum((r - r_new) ** 2)) + mass * float(np.sum((tip - r_new) ** 2))
+        return replace(
+            self,
+            mass=m_new,
+            com=float(np.hypot(*r_new)),
+            com_angle_rad=float(math.atan2(r_new[1], r_new[0])),
+            inertia=inertia,
+        )
+
+
+class ArmModel(ABC):
+    """A serial arm's dynamics; pure functions of the state, SI units, joint order fixed.
+
+    ``gravity_m_s2`` acts along -y of the arm's plane (0 for a horizontal arm).
+    ``coulomb_velocity_rad_s`` smooths sgn(q') into tanh(q'/v) so that a
+    fixed-step integrator stays stable; friction acts only above about v.
+    """
+
+    n: int
+
+    def __init__(self, links: list[Link], gravity_m_s2: float, coulomb_velocity_rad_s: float = 0.01):
+        if len(links) != self.n:
+            raise ValueError(f"{type(self).__name__} needs {self.n} links, got {len(links)}")
+        self.links = list(links)
+        self.gravity_m_s2 = float(gravity_m_s2)
+        self.coulomb_velocity_rad_s = float(coulomb_velocity_rad_s)
+        self.viscous = np.array([link.viscous for link in links])
+        self.coulomb = np.array([link.coulomb for link in links])
+
+    @abstractmethod
+    def inertia_matrix(self, q: np.ndarray) -> np.ndarray:
+        """H(q), symmetric positive definite."""
+
+    @abstractmethod
+    def coriolis_matrix(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """C(q, q') built from Christoffel symbols, so that H' - 2C is skew-symmetric."""
+
+    @abstractmethod
+    def gravity_torque(self, q: np.ndarray) -> np.ndarray:
+        """g(q) = dU/dq."""
+
+    @abstractmethod
+    def potential_energy(self, q: np.ndarray) -> float:
+        """U(q) [J], zero with every link horizontal."""
+
+    @abstractmethod
+    def with_tip_mass(self, mass: float) -> ArmModel:
+        """The same arm with a point mass [kg] rigidly attached at the last link's tip."""
+
+    def friction_torque(self, qd: np.ndarray) -> np.ndarray:
+        """D q' + F_c tanh(q' / v): viscous plus smoothed Coulomb friction."""
+        return self.viscous * qd + self.coulomb * np.tanh(qd / self.coulomb_velocity_rad_s)
+
+    def acceleration(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """q'' from eq. 9 for joint torques ``tau`` [N·m]."""
+        rhs = tau - self.coriolis_matrix(q, qd) @ qd - self.friction_torque(qd) - self.gravity_torque(q)
+        return np.linalg.solve(self.inertia_matrix(q), rhs)
+
+    def kinetic_energy(self, q: np.ndarray, qd: np.ndarray) -> float:
+        return 0.5 * float(qd @ self.inertia_matrix(q) @ qd)
+
+    def energy(self, q: np.ndarray, qd: np.ndarray) -> float:
+        """Total mechanical energy [J]."""
+        return self.kinetic_energy(q, qd) + self.potential_energy(q)

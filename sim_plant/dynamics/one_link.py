@@ -1,0 +1,39 @@
+"""Pendulum: one link about a horizontal (vertical plane) or vertical axis.
+
+H = I + m c^2, C = 0, g(q) = m g c cos(q + delta) (paper eq. 47 with c = l, delta = 0).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim_plant.dynamics.base import ArmModel, Link
+
+
+class OneLink(ArmModel):
+    n = 1
+
+    def __init__(self, links: list[Link], gravity_m_s2: float, coulomb_velocity_rad_s: float = 0.01):
+        super().__init__(links, gravity_m_s2, coulomb_velocity_rad_s)
+        link = self.links[0]
+        self._H = np.array([[link.inertia + link.mass * link.com**2]])
+        self._mgc = link.mass * self.gravity_m_s2 * link.com
+
+    def inertia_matrix(self, q: np.ndarray) -> np.ndarray:
+        return self._H
+
+    def coriolis_matrix(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        return np.zeros((1, 1))
+
+    def gravity_torque(self, q: np.ndarray) -> np.ndarray:
+        return np.array([self._mgc * math.cos(q[0] + self.links[0].com_angle_rad)])
+
+    def potential_energy(self, q: np.ndarray) -> float:
+        return self._mgc * math.sin(q[0] + self.links[0].com_angle_rad)
+
+    def acceleration(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        return (tau - self.friction_torque(qd) - self.gravity_torque(q)) / self._H[0, 0]
+
+    def with_tip_mass(self, mass: float) -> OneLink:
+        return OneLink([self.links[0].with_tip_mass(mass)], self.gravity_m_s2, self.coulomb_velocity_rad_s)

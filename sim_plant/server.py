@@ -1,0 +1,150 @@
+"""The simulated arm behind a bus: integrates the plant and answers as its drivers.
+
+Timing contract (the loop cannot see any of this; it only sees frames):
+
+* Lockstep: :meth:`PlantServer.step_to` is called by the loop's clock once per
+  tick. It takes every frame sent since the last call as received at the
+  present plant time, integrates to the new time with those torques held
+  (zero-order hold), then sends the replies. A reply carries the state at
+  ``t_new - feedback_delay_s``: with the default 0 the loop sees the state at
+  the start of its tick; with one period it sees what a real MIT driver sends
+  (the state at the moment it received the previous command).
+* Realtime: :meth:`serve_realtime` runs in its own thread, keeps plant time
+  equal to wall time, and answers each frame at once with the state at
+  ``now - feedback_delay_s``.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+import numpy as np
+
+from sim_plant.drivers.base import SimDriver
+from sim_plant.dynamics.base import ArmModel
+
+
+@dataclass(frozen=True, slots=True)
+class Payload:
+    mass: float  # kg, a point mass at the last link's tip
+    at_s: float  # plant time it attaches
+
+
+class PlantServer:
+    """Owns the plant state; drivers[i] drives joint i. Not thread-safe: one
+    thread serves it (the loop's in lockstep, its own in realtime)."""
+
+    def __init__(self, model: ArmModel, drivers: list[SimDriver], bus: can.BusABC,
+                 q0: np.ndarray, qd0: np.ndarray | None = None, max_step_s: float = 5e-4,
+                 feedback_delay_s: float = 0.0, payload: Payload | None = None,
+                 on_event: Callable[[float, str, str], None] | None = None):
+        if len(drivers) != model.n:
+            raise ValueError(f"{model.n} joints need {model.n} drivers, got {len(drivers)}")
+        self.model = model
+        self.drivers = drivers
+        self.bus = bus
+        self.t = 0.0
+        self.q = np.array(q0, dtype=float)
+        self.qd = np.zeros(model.n) if qd0 is None else np.array(qd0, dtype=float)
+        self.max_step_s = max_step_s
+        self.feedback_delay_s = feedback_delay_s
+        self.payload = payload
+        self.on_event = on_event
+        self._route = {cid: i for i, d in enumerate(drivers) for cid in d.listen_ids}
+        # (t, q, qd, tau) at every substep end, long enough to look back feedback_delay_s.
+        self._history = collections.deque(maxlen=int(math.ceil(feedback_delay_s / max_step_s)) + 3)
+        self._history.append((self.t, self.q.copy(), self.qd.copy(), np.zeros(model.n)))
+        self.frames_ignored = 0
+
+    # -- physics -----------------------------------------------------------
+    def torques(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        return np.array([d.torque(t, q[i], qd[i]) for i, d in enumerate(self.drivers)])
+
+    def _rk4(self, h: float) -> None:
+        t, q, qd, f = self.t, self.q, self.qd, self.model.acceleration
+        k1q, k1v = qd, f(q, qd, self.torques(t, q, qd))
+        q2, v2 = q + 0.5 * h * k1q, qd + 0.5 * h * k1v
+        k2q, k2v = v2, f(q2, v2, self.torques(t + 0.5 * h, q2, v2))
+        q3, v3 = q + 0.5 * h * k2q, qd + 0.5 * h * k2v
+        k3q, k3v = v3, f(q3, v3, self.torques(t + 0.5 * h, q3, v3))
+        q4, v4 = q + h * k3q, qd + h * k3v
+        k4q, k4v = v4, f(q4, v4, self.torques(t + h, q4, v4))
+        self.q = q + (h / 6.0) * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
+        self.qd = qd + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+
+    def _integrate(self, t_end: float) -> None:
+        span = t_end - self.t
+        if span <= 0.0:
+            return
+        steps = max(1, math.ceil(span / self.max_step_s - 1e-9))
+        h = span / steps
+        for i in range(steps):
+            self._rk4(h)
+            self.t = t_end if i == steps - 1 else self.t + h
+            self._history.append((self.t, self.q, self.qd, self.torques(self.t, self.q, self.qd)))
+
+    def advance_to(self, t_end: float) -> None:
+        """Integrate with the drivers' present commands up to plant time ``t_end`` [s]."""
+        p = self.payload
+        if p is not None and self.t < p.at_s <= t_end:
+            self._integrate(p.at_s)
+            # Grasp: the payload moves with the tip from the instant it attaches.
+            self.model = self.model.with_tip_mass(p.mass)
+            self.payload = None
+            if self.on_event is not None:
+                self.on_event(self.t, "payload_attach", f"payload of {p.mass} kg attached at the tip")
+        self._integrate(t_end)
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """State (q, qd, tau) at plant time ``t`` (linear between substeps; clamped to the history)."""
+        hist = self._history
+        if t >= hist[-1][0]:
+            return hist[-1][1], hist[-1][2], hist[-1][3]
+        for j in range(len(hist) - 1, 0, -1):
+            t0, t1 = hist[j - 1][0], hist[j][0]
+            if t0 <= t:
+                w = (t - t0) / (t1 - t0)
+                return tuple((1.0 - w) * a + w * b for a, b in zip(hist[j - 1][1:], hist[j][1:]))
+        return hist[0][1], hist[0][2], hist[0][3]
+
+    # -- the wire ----------------------------------------------------------
+    def _receive(self, msg: can.Message) -> int | None:
+        """Hand a frame to its driver at the present plant time; the driver index if it answers."""
+        i = self._route.get(msg.arbitration_id)
+        if i is None or msg.is_error_frame or msg.is_remote_frame:
+            self.frames_ignored += 1
+            return None
+        return i if self.drivers[i].receive(msg, self.t, self.q[i], self.qd[i]) else None
+
+    def _send_reply(self, i: int, state: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+        q, qd, tau = state
+        self.bus.send(self.drivers[i].reply(q[i], qd[i], tau[i]))
+
+    def step_to(self, t_end: float) -> None:
+        """Lockstep service: receive pending frames now, integrate to ``t_end``, reply."""
+        answer = []
+        while (msg := self.bus.recv(0.0)) is not None:
+            i = self._receive(msg)
+            if i is not None:
+                answer.append(i)
+        self.advance_to(t_end)
+        if answer:
+            state = self.sample(self.t - self.feedback_delay_s)
+            for i in answer:
+                self._send_reply(i, state)
+
+    def serve_realtime(self, stop: threading.Event) -> None:
+        """Realtime service until ``stop`` is set: plant time follows the wall clock."""
+        t0 = time.perf_counter() - self.t
+        while not stop.is_set():
+            msg = self.bus.recv(self.max_step_s)
+            self.advance_to(time.perf_counter() - t0)
+            if msg is not None:
+                i = self._receive(msg)
+                if i is not None:
+                    self._send_reply(i, self.sample(self.t - self.feedback_delay_s))
