@@ -24,7 +24,7 @@ class Log:
     events: list[dict] = field(default_factory=list)
 
 
-def read_log(path: str | Path, topics=("/joint_state", "/reference", "/command", "/timing")) -> Log:
+def read_log(path: str | Path, topics=("/joint_state", "/reference", "/command", "/controller", "/timing")) -> Log:
     """Load ``topics`` (and /events) into arrays. Raises :class:`LogError`."""
     path = Path(path)
     try:

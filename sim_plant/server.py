@@ -56,9 +56,8 @@ class PlantServer:
         self.payload = payload
         self.on_event = on_event
         self._route = {cid: i for i, d in enumerate(drivers) for cid in d.listen_ids}
-        # (t, q, qd, tau) at every substep end, long enough to look back feedback_delay_s.
+        # (t, q, qd, tau) at the start of every substep, long enough to look back feedback_delay_s.
         self._history = collections.deque(maxlen=int(math.ceil(feedback_delay_s / max_step_s)) + 3)
-        self._history.append((self.t, self.q.copy(), self.qd.copy(), np.zeros(model.n)))
         self.frames_ignored = 0
 
     # -- physics -----------------------------------------------------------
@@ -67,7 +66,9 @@ class PlantServer:
 
     def _rk4(self, h: float) -> None:
         t, q, qd, f = self.t, self.q, self.qd, self.model.acceleration
-        k1q, k1v = qd, f(q, qd, self.torques(t, q, qd))
+        tau = self.torques(t, q, qd)
+        self._history.append((t, q, qd, tau))
+        k1q, k1v = qd, f(q, qd, tau)
         q2, v2 = q + 0.5 * h * k1q, qd + 0.5 * h * k1v
         k2q, k2v = v2, f(q2, v2, self.torques(t + 0.5 * h, q2, v2))
         q3, v3 = q + 0.5 * h * k2q, qd + 0.5 * h * k2v
@@ -86,7 +87,6 @@ class PlantServer:
         for i in range(steps):
             self._rk4(h)
             self.t = t_end if i == steps - 1 else self.t + h
-            self._history.append((self.t, self.q, self.qd, self.torques(self.t, self.q, self.qd)))
 
     def advance_to(self, t_end: float) -> None:
         """Integrate with the drivers' present commands up to plant time ``t_end`` [s]."""
@@ -101,16 +101,17 @@ class PlantServer:
         self._integrate(t_end)
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """State (q, qd, tau) at plant time ``t`` (linear between substeps; clamped to the history)."""
-        hist = self._history
-        if t >= hist[-1][0]:
-            return hist[-1][1], hist[-1][2], hist[-1][3]
-        for j in range(len(hist) - 1, 0, -1):
-            t0, t1 = hist[j - 1][0], hist[j][0]
-            if t0 <= t:
-                w = (t - t0) / (t1 - t0)
-                return tuple((1.0 - w) * a + w * b for a, b in zip(hist[j - 1][1:], hist[j][1:]))
-        return hist[0][1], hist[0][2], hist[0][3]
+        """State (q, qd, tau) at plant time ``t`` <= now: linear between substeps, clamped to the history."""
+        now = (self.t, self.q, self.qd, self.torques(self.t, self.q, self.qd))
+        if t >= self.t or not self._history:
+            return now[1:]
+        later = now
+        for earlier in reversed(self._history):
+            if earlier[0] <= t:
+                w = (t - earlier[0]) / (later[0] - earlier[0])
+                return tuple((1.0 - w) * a + w * b for a, b in zip(earlier[1:], later[1:]))
+            later = earlier
+        return later[1:]
 
     # -- the wire ----------------------------------------------------------
     def _receive(self, msg: can.Message) -> int | None:

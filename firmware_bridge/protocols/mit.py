@@ -88,11 +88,15 @@ class MitCommand:
 
 
 def pack_command(cmd: MitCommand, lim: MitLimits) -> bytes:
+    """Encode a command. All-maximum fields with t_ff in the top four counts would
+    encode as a special frame (enter/exit/zero); t_ff is then lowered below them."""
     p = float_to_uint(cmd.p_des, -lim.p_max, lim.p_max, 16)
     v = float_to_uint(cmd.v_des, -lim.v_max, lim.v_max, 12)
     kp = float_to_uint(cmd.kp, 0.0, lim.kp_max, 12)
     kd = float_to_uint(cmd.kd, 0.0, lim.kd_max, 12)
     t = float_to_uint(cmd.t_ff, -lim.t_max, lim.t_max, 12)
+    if p == 0xFFFF and v == kp == kd == 0xFFF and t >= 0xFFC:
+        t = 0xFFB
     return bytes((
         p >> 8, p & 0xFF,
         v >> 4, ((v & 0xF) << 4) | (kp >> 8),

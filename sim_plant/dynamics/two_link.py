@@ -58,10 +58,12 @@ class TwoLink(ArmModel):
         hs = self._h * math.sin(q2 + self._d2)
         H11, H12, H22 = self._H11_const + 2.0 * hc, self._H22 + hc, self._H22
         c12 = math.cos(q1 + q2 + self._d2)
-        f = self.friction_torque(qd)
-        r1 = tau[0] + hs * (2.0 * w1 * w2 + w2 * w2) - f[0] - (
+        v, b, fc = self.coulomb_velocity_rad_s, self.viscous, self.coulomb
+        f1 = b[0] * w1 + fc[0] * math.tanh(w1 / v)
+        f2 = b[1] * w2 + fc[1] * math.tanh(w2 / v)
+        r1 = tau[0] + hs * (2.0 * w1 * w2 + w2 * w2) - f1 - (
             self._g1c * math.cos(q1 + self._d1) + self._g1l * math.cos(q1) + self._g2c * c12)
-        r2 = tau[1] - hs * w1 * w1 - f[1] - self._g2c * c12
+        r2 = tau[1] - hs * w1 * w1 - f2 - self._g2c * c12
         det = H11 * H22 - H12 * H12
         return np.array([(H22 * r1 - H12 * r2) / det, (H11 * r2 - H12 * r1) / det])
 

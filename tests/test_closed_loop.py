@@ -1,0 +1,134 @@
+"""Closed loop through the bus: settling, determinism, log contents, timing semantics."""
+import math
+
+import numpy as np
+import orjson
+import pytest
+from mcap.reader import make_reader
+
+from hil.analysis import analyze, read_log
+from hil.config import load_config
+from hil.log import PER_TICK_TOPICS
+from hil.runner import run
+
+from conftest import CONFIGS
+
+
+def _run(tmp_path, name="run", overrides=(), config="two_link_sim.toml"):
+    cfg = load_config(CONFIGS / config, list(overrides))
+    return run(cfg, tmp_path / f"{name}.mcap")
+
+
+SETPOINT = "trajectory={kind='step', target_rad=[-0.6, 0.9], initial_rad=[-1.5708, 0.0]}"
+
+
+def test_pd_with_gravity_compensation_settles_on_a_set_point(tmp_path):
+    res = _run(tmp_path, overrides=[SETPOINT, "loop.duration_s=4"])
+    m = analyze(res.log_path)
+    assert m["tolerance_rad"] == pytest.approx(0.02 * 0.9708)  # 2% of the largest step (the shoulder's)
+    cfg = load_config(CONFIGS / "two_link_sim.toml")
+    kp = np.array([60.0, 30.0])
+    # With g(q) compensated only Coulomb friction (and the 12-bit torque quantum) can hold
+    # the arm off target: the residual is within F_c / K_P.
+    deadband = np.array([l.coulomb for l in cfg.plant.links]) / kp + np.array([50 / 4095, 30 / 4095]) / kp
+    for j, band in zip(m["joints"], deadband):
+        assert j["settling_time_s"] is not None and j["settling_time_s"] < 3.0
+        assert abs(j["final_error_rad"]) <= band
+
+
+def test_pd_without_gravity_compensation_keeps_a_steady_offset(tmp_path):
+    res = _run(tmp_path, overrides=[SETPOINT, "loop.duration_s=4", "controller.gravity_compensation=false"])
+    log = read_log(res.log_path)
+    final_err = log.topics["/joint_state"]["position_rad"][-1] - log.topics["/reference"]["position_rad"][-1]
+    # K_P q~ balances gravity: the shoulder sags below the target
+    assert final_err[0] < -0.02
+
+
+def _payloads(path, topics):
+    with open(path, "rb") as f:
+        return [(c.topic, m.data) for _, c, m in make_reader(f).iter_messages(topics=list(topics))]
+
+
+def test_lockstep_runs_are_identical(tmp_path):
+    a = _run(tmp_path, "a", ["loop.duration_s=1.5"])
+    b = _run(tmp_path, "b", ["loop.duration_s=1.5"])
+    topics = ("/joint_state", "/reference", "/command", "/controller")
+    pa, pb = _payloads(a.log_path, topics), _payloads(b.log_path, topics)
+    assert len(pa) == 4 * 1500
+    assert pa == pb  # byte for byte; only /timing (wall-clock) differs
+
+
+def test_two_second_run_logs_every_tick_on_every_channel(tmp_path):
+    res = _run(tmp_path, overrides=["loop.duration_s=2"])
+    with open(res.log_path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        counts = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
+        ticks = [orjson.loads(m.data)["tick"] for _, _, m in reader.iter_messages(topics=["/timing"])]
+    for topic in PER_TICK_TOPICS:
+        assert counts[topic] == 2000, topic
+    assert ticks == list(range(2000))
+    m = analyze(res.log_path)
+    assert m["ticks"] == 2000 and m["duration_s"] == 2.0
+    kinds = [e["kind"] for e in m["events"]]
+    assert kinds[0] == "start" and kinds[-1] == "stop"
+
+
+def test_log_stores_the_resolved_config(tmp_path):
+    res = _run(tmp_path, overrides=["loop.duration_s=0.2"])
+    cfg = read_log(res.log_path).config
+    assert cfg["loop"] == {"rate_hz": 1000.0, "duration_s": 0.2, "clock": "lockstep"}
+    assert cfg["plant"]["links"][1]["com_angle_deg"] == 5.0
+    assert cfg["joints"][0]["p_max"] == 12.5  # filled in from motor = "AK70-10"
+    assert cfg["controller"] == {"kind": "pd", "kp": [60.0, 30.0], "kd": [3.0, 1.5], "gravity_compensation": True}
+
+
+def test_state_at_tick_k_is_plant_state_at_t_k(tmp_path):
+    """Default timing: the first tick sees q0, and the reply after a tick is the state one period later."""
+    res = _run(tmp_path, overrides=["loop.duration_s=0.05", "plant.q0_rad=[-1.0, 0.4]"])
+    q = read_log(res.log_path).topics["/joint_state"]["position_rad"]
+    assert np.allclose(q[0], [-1.0, 0.4], atol=25 / 65535)
+    assert not np.allclose(q[1], q[0], atol=1e-6)  # tick 1 already sees motion
+
+
+def test_feedback_delay_adds_one_period(tmp_path):
+    """feedback_delay_s = one period: tick k sees what tick k-1 saw without delay (open loop, falling arm)."""
+    open_loop = ["loop.duration_s=0.3", "controller.kp=0", "controller.kd=0",
+                 "controller.gravity_compensation=false", "plant.q0_rad=[-1.0, 0.4]"]
+    qf = read_log(_run(tmp_path, "fresh", open_loop).log_path).topics["/joint_state"]["position_rad"]
+    ql = read_log(_run(tmp_path, "late", open_loop + ["plant.feedback_delay_s=0.001"]).log_path
+                  ).topics["/joint_state"]["position_rad"]
+    assert np.max(np.abs(qf[-1] - qf[0])) > 0.05  # it fell: there is something to delay
+    assert np.allclose(ql[2:], qf[1:-1], atol=3 * 25 / 65535)
+    assert not np.allclose(ql[2:], qf[2:], atol=3 * 25 / 65535)
+
+
+def test_torque_clamp_marks_clamped_commands(tmp_path):
+    res = _run(tmp_path, overrides=["loop.duration_s=0.3", "controller.kp=[400, 400]",
+                                    "trajectory={kind='step', target_rad=[1.0, 1.0]}"])
+    cmd = read_log(res.log_path).topics["/command"]
+    assert np.all(np.abs(cmd["torque_nm"]) <= np.array([12.0, 6.0]) + 1e-12)
+    assert cmd["clamped"][0].all()
+    assert np.allclose(np.abs(cmd["torque_nm"][0]), [12.0, 6.0])
+    assert np.all(np.abs(cmd["requested_nm"][0]) > [12.0, 6.0])
+
+
+def test_pid_anti_windup_holds_the_integrator_while_saturated(tmp_path):
+    base = ["loop.duration_s=6", "controller={kind='pid', kp=[40, 20], ki=[40, 20], kd=[4, 2]}",
+            "joints.0.torque_limit=6", "joints.1.torque_limit=2",
+            "trajectory={kind='step', target_rad=[0.5, 0.8], initial_rad=[-1.5708, 0.0]}"]
+    res = _run(tmp_path, "pid", base)
+    log = read_log(res.log_path)
+    integral = log.topics["/controller"]["integral_rad_s"]
+    req = log.topics["/command"]["requested_nm"]
+    e = log.topics["/reference"]["position_rad"] - log.topics["/joint_state"]["position_rad"]
+    # ticks deep in saturation (margin > K_I |e| dt, the integrator's step) with the error pushing further
+    winding = (np.abs(req) > np.array([6.0, 2.0]) + 0.2) & (np.sign(e) == np.sign(req))
+    assert winding[:, 0].sum() > 100  # the shoulder saturates for a good while
+    for i in range(2):  # there the integrator holds still
+        assert np.all(np.diff(integral[:, i])[winding[1:, i]] == 0.0)
+    assert np.any(np.diff(integral[:, 0]) != 0.0)
+    q = log.topics["/joint_state"]["position_rad"]
+    assert np.max(q[:, 0]) - 0.5 < 0.1  # small overshoot after a long saturation
+    m = analyze(res.log_path)
+    assert all(j["settling_time_s"] is not None for j in m["joints"])
