@@ -21,8 +21,8 @@ class Clock(ABC):
         """Block until tick k is due; return its scheduled time t_k [s]."""
 
     @abstractmethod
-    def lateness_s(self, k: int) -> float:
-        """How late tick k started [s], measured right after :meth:`wait_tick`."""
+    def lateness_s(self, k: int, started: float) -> float:
+        """How late tick k started [s], given the ``time.perf_counter()`` its work began at."""
 
     @abstractmethod
     def overran(self, k: int) -> bool:
@@ -52,8 +52,8 @@ class LockstepClock(Clock):
             self.t = t_k
         return t_k
 
-    def lateness_s(self, k: int) -> float:
-        return 0.0
+    def lateness_s(self, k: int, started: float) -> float:
+        return 0.0  # simulated time: every tick starts on time
 
     def overran(self, k: int) -> bool:
         return False
@@ -69,7 +69,6 @@ class RealtimeClock(Clock):
     def __init__(self, period_s: float, spin_s: float = 2e-4):
         super().__init__(period_s)
         self.spin_s = spin_s
-        self._late = 0.0
 
     def wait_tick(self, k: int) -> float:
         t_k = k * self.period_s
@@ -77,13 +76,12 @@ class RealtimeClock(Clock):
         remaining = deadline - time.perf_counter()
         if remaining > self.spin_s:
             time.sleep(remaining - self.spin_s)
-        while (now := time.perf_counter()) < deadline:
+        while time.perf_counter() < deadline:
             pass
-        self._late = now - deadline
         return t_k
 
-    def lateness_s(self, k: int) -> float:
-        return self._late
+    def lateness_s(self, k: int, started: float) -> float:
+        return started - self.wall_t0 - k * self.period_s
 
     def overran(self, k: int) -> bool:
         return time.perf_counter() - self.wall_t0 > (k + 1) * self.period_s

@@ -11,6 +11,7 @@ torque_limit``; ``[controller] kind, ...``; ``[trajectory] kind, ...``; ``[log] 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -109,7 +110,8 @@ class Config:
 
 
 def apply_overrides(raw: dict, overrides: list[str], source: str) -> None:
-    """Apply ``key.path=value`` strings (value in TOML syntax; bare words are strings)."""
+    """Apply ``key.path=value`` strings (value in TOML syntax; bare words are strings;
+    array elements by index, ``joints.0.motor`` or ``joints[0].motor``)."""
     for item in overrides:
         path, sep, text = item.partition("=")
         if not sep or not path.strip():
@@ -118,7 +120,7 @@ def apply_overrides(raw: dict, overrides: list[str], source: str) -> None:
             value = tomllib.loads(f"v = {text}")["v"]
         except tomllib.TOMLDecodeError:
             value = text
-        keys = path.strip().split(".")
+        keys = re.sub(r"\[(\d+)\]", r".\1", path.strip()).split(".")  # joints[0].x == joints.0.x
         node: Any = raw
         for i, key in enumerate(keys[:-1]):
             nxt = keys[i + 1]

@@ -44,7 +44,7 @@ def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, con
         overrun = clock.overran(k)
         res.overruns += overrun
         log.tick(t_k, k, state, ref, out.tau, cmd, out.internals, {
-            "scheduled_s": t_k, "start_s": t0 - clock.wall_t0, "lateness_us": clock.lateness_s(k) * us,
+            "scheduled_s": t_k, "start_s": t0 - clock.wall_t0, "lateness_us": clock.lateness_s(k, t0) * us,
             "read_us": (t1 - t0) * us, "control_us": (t2 - t1) * us, "write_us": (t3 - t2) * us,
             "compute_us": (t3 - t0) * us, "log_us": log_us, "overrun": overrun})
         log_us = (time.perf_counter() - t3) * us

@@ -1,0 +1,85 @@
+"""The hil command as a user runs it."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hil.analysis import analyze, read_log, settling_time
+from hil.config import load_config
+from hil.runner import run
+
+from conftest import CONFIGS, ROOT
+
+
+def _hil(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_run_then_analyze_json(tmp_path):
+    out = tmp_path / "r.mcap"
+    r = _hil("run", str(CONFIGS / "two_link_sim.toml"), "--duration", "1.5", "--out", str(out), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert f"log: {out}" in r.stdout and "shoulder" in r.stdout and "1500 ticks" in r.stdout
+    a = _hil("analyze", str(out), "--json", cwd=tmp_path)
+    assert a.returncode == 0, a.stderr
+    m = json.loads(a.stdout)
+    assert m["ticks"] == 1500 and m["rate_hz"] == 1000.0 and m["duration_s"] == 1.5 and m["clock"] == "lockstep"
+    assert [j["name"] for j in m["joints"]] == ["shoulder", "elbow"]
+    for j in m["joints"]:
+        assert set(j) >= {"name", "rms_error_rad", "max_error_rad", "final_error_rad", "settling_time_s",
+                          "rms_torque_nm"}
+        assert 0 < j["rms_error_rad"] <= j["max_error_rad"]
+    for key in ("lateness_us", "compute_us"):
+        assert set(m["timing"][key]) == {"p50", "p99", "max"}
+    assert m["timing"]["overruns"] == 0
+    assert [e["kind"] for e in m["events"]] == ["start", "stop"]
+    assert all(set(e) == {"t_s", "kind", "message"} for e in m["events"])
+
+
+def test_default_log_path_never_overwrites(tmp_path):
+    for _ in range(2):
+        r = _hil("run", str(CONFIGS / "two_link_sim.toml"), "--duration", "0.05", cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+    logs = sorted((tmp_path / "runs").glob("two_link_sim-*.mcap"))
+    assert len(logs) == 2
+
+
+def test_window_and_tolerance(tmp_path):
+    cfg = load_config(CONFIGS / "two_link_sim.toml", ["loop.duration_s=2"])
+    path = run(cfg, tmp_path / "w.mcap").log_path
+    full, late = analyze(path), analyze(path, window="1.0:")
+    assert late["ticks"] == 1000 and full["ticks"] == 2000
+    log = read_log(path)
+    t = log.topics["/joint_state"]["t_s"]
+    e = log.topics["/joint_state"]["position_rad"][:, 0] - log.topics["/reference"]["position_rad"][:, 0]
+    sel = t >= 1.0
+    assert late["joints"][0]["max_error_rad"] == pytest.approx(np.max(np.abs(e[sel])))
+    tight = analyze(path, tol_rad=1e-5)
+    assert tight["joints"][0]["settling_time_s"] is None  # tracking error never stays below 10 µrad
+
+
+def test_settling_time_definition():
+    t = np.arange(10) * 0.1
+    assert settling_time(t, np.array([5, 3, 0.5, 2, 0.5, 0.1, 0, 0, 0, 0.0]), 1.0) == pytest.approx(0.4)
+    assert settling_time(t, np.zeros(10), 1.0) == 0.0
+    assert settling_time(t, np.r_[np.zeros(9), 2.0], 1.0) is None
+
+
+def test_realtime_run_keeps_absolute_deadlines(tmp_path):
+    cfg = load_config(CONFIGS / "two_link_sim.toml", ["loop.duration_s=1.0", "loop.clock='realtime'"])
+    res = run(cfg, tmp_path / "rt.mcap")
+    log = read_log(res.log_path)
+    tim = log.topics["/timing"]
+    assert len(tim["tick"]) == 1000 and res.dropped_ticks == 0
+    assert np.all(tim["lateness_us"] >= 0)
+    # absolute deadlines: 999 periods from the first start to the last, give or take one
+    # tick's lateness; a loop sleeping one period after each tick would drift by ~ticks x overhead
+    span = tim["start_s"][-1] - tim["start_s"][0]
+    assert abs(span - 0.999) <= (tim["lateness_us"][-1] + tim["lateness_us"][0]) * 1e-6 + 1e-6
+    # the realtime plant thread answered every tick and the arm tracked its reference
+    age = log.topics["/joint_state"]["age_ticks"]
+    assert np.mean(age == 0) > 0.9 and np.max(age) < 50  # a busy machine may delay a reply or two
+    err = log.topics["/joint_state"]["position_rad"] - log.topics["/reference"]["position_rad"]
+    assert np.max(np.abs(err)) < 0.05

@@ -1,0 +1,82 @@
+"""Bad input gets one line naming the file, the key path and the problem; exit status 2."""
+import subprocess
+import sys
+
+import pytest
+
+from hil.config import ConfigError, load_config
+
+from conftest import CONFIGS
+
+MAIN = CONFIGS / "two_link_sim.toml"
+
+
+@pytest.mark.parametrize("override, message", [
+    ("loop.rate_hz=-5", "loop.rate_hz: must be > 0, got -5"),
+    ("loop.clock='fast'", "loop.clock: unknown value 'fast'; expected one of lockstep, realtime"),
+    ("loop.bogus=1", "loop.bogus: unknown key"),
+    ("controller.kp=[1, 2, 3]", "controller.kp: expected 2 values (one per joint), got 3"),
+    ("controller.kd='soft'", "controller.kd: expected a number or an array of 2 numbers, got a string"),
+    ("controller.kind='lqr'", "controller.kind: unknown value 'lqr'; expected one of pd, pid"),
+    ("controller.ki=1", "controller.ki: unknown key"),  # PD has no ki
+    ("plant.links.0.mass='heavy'", "plant.links[0].mass: expected a number, got a string"),
+    ("plant.links[1].com_angle_deg=270", "plant.links[1].com_angle_deg: must be <= 180, got 270"),
+    ("plant.model='one_link'", "plant.links: model 'one_link' needs 1 [[plant.links]] entries, got 2"),
+    ("joints.0.motor='AK99'", "joints[0].motor: unknown value 'AK99'"),
+    ("joints.0.torque_limit=100", "joints[0].torque_limit: 100 N·m exceeds the motor's t_max of 25 N·m"),
+    ("joints.1.can_id=1", "joints[1].can_id: duplicate CAN ID 0x1 (joint 'shoulder' has it)"),
+    ("joints.1.name='shoulder'", "joints[1].name: duplicate joint name 'shoulder'"),
+    ("bus.interface='socketcan'", "bus.interface: a simulated plant runs on the 'virtual' interface"),
+    ("trajectory.frequency_hz=[1, true]", "trajectory.frequency_hz: expected a number or an array of 2 numbers, got a boolean"),
+    ("log.flush_interval_s=5", "log.flush_interval_s: must be <= 1, got 5"),
+])
+def test_bad_values_name_the_key(override, message):
+    with pytest.raises(ConfigError) as err:
+        load_config(MAIN, [override])
+    text = str(err.value)
+    assert text.startswith(f"{MAIN}: ") and message in text and "\n" not in text
+
+
+def test_missing_keys_and_tables(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text(MAIN.read_text().replace('motor = "AK60-6"', ""))
+    with pytest.raises(ConfigError, match=r"joints\[1\]\.p_max: missing: give motor"):
+        load_config(path)
+    path.write_text("[loop]\nrate_hz = 100\n")
+    with pytest.raises(ConfigError, match=r"c.toml: joints: missing \(required\)"):
+        load_config(path)
+
+
+def test_explicit_limits_override_the_motor_table(tmp_path):
+    cfg = load_config(MAIN, ["joints.0.t_max=20.0", "joints.0.torque_limit=20.0"])
+    assert cfg.joints[0].limits.t_max == 20.0 and cfg.joints[0].limits.v_max == 50.0
+
+
+def test_files_and_syntax(tmp_path):
+    with pytest.raises(ConfigError, match="config file not found"):
+        load_config(tmp_path / "none.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[loop\nrate_hz = 1")
+    with pytest.raises(ConfigError, match="bad.toml: invalid TOML"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="--set 'kp': expected key.path=value"):
+        load_config(MAIN, ["kp"])
+
+
+def _hil(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_cli_bad_input_exits_2_with_one_line(tmp_path):
+    cases = [
+        ("run", str(MAIN), "--set", "controller.kp=[1,2,3]"),
+        ("run", str(tmp_path / "missing.toml")),
+        ("run", str(MAIN), "--duration", "-1"),
+        ("analyze", str(MAIN)),  # not an MCAP file
+        ("analyze", str(tmp_path / "missing.mcap")),
+    ]
+    for args in cases:
+        r = _hil(*args, cwd=tmp_path)
+        assert r.returncode == 2, (args, r.stderr)
+        assert r.stderr.startswith("hil: ") and r.stderr.count("\n") == 1, (args, r.stderr)
+        assert "Traceback" not in r.stderr and r.stdout == ""
