@@ -40,7 +40,7 @@ def format_summary(m: dict) -> str:
 
 
 def cmd_run(args) -> int:
-    from hil.runner import run, with_overrides
+    from hil.runner import RunError, run, with_overrides
 
     cfg = with_overrides(load_config(args.config, args.set), args.clock, args.duration)
     try:
@@ -48,7 +48,7 @@ def cmd_run(args) -> int:
     except KeyboardInterrupt:
         print("hil: interrupted; drivers stopped, log closed", file=sys.stderr)
         return 130
-    except (DriverTimeout, ControllerFault) as e:
+    except (DriverTimeout, ControllerFault, RunError) as e:
         print(f"hil: {e}; drivers stopped", file=sys.stderr)
         return 1
     m = analyze(result.log_path)

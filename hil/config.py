@@ -36,6 +36,7 @@ class LoopConfig:
     rate_hz: float
     duration_s: float
     clock: str
+    realtime_priority: int  # SCHED_FIFO priority of the loop thread in realtime runs; 0 = normal
 
     @property
     def period_s(self) -> float:
@@ -195,7 +196,8 @@ def parse_config(raw: dict, source: Path) -> Config:
 def _loop(t: Table) -> LoopConfig:
     cfg = LoopConfig(t.number("rate_hz", 1000.0, min=0.0, max=20000.0, strict_min=True),
                      t.number("duration_s", 10.0, min=0.0, strict_min=True),
-                     t.string("clock", "lockstep", choices=CLOCKS))
+                     t.string("clock", "lockstep", choices=CLOCKS),
+                     t.integer("realtime_priority", 0, min=0, max=99))
     if cfg.ticks < 1:
         raise t.error("duration_s", f"shorter than one period at {cfg.rate_hz:g} Hz")
     t.done()

@@ -2,7 +2,10 @@
 drivers are simulated (by configuration only)."""
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
+import os
 import signal
 import sys
 import threading
@@ -24,6 +27,10 @@ from hil.loop import LoopResult, run_loop
 from hil.safety import TorqueClamp
 from sim_plant.drivers import SIM_DRIVERS
 from sim_plant.server import PlantServer
+
+
+class RunError(Exception):
+    """The run could not start or stopped on a fault; ``str()`` is one line."""
 
 
 @dataclass
@@ -72,52 +79,49 @@ class Progress:
 
 
 def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResult:
-    """Run the loop for ``cfg``; always ends with every driver stopped and the log closed."""
+    """Run the loop for ``cfg``. However it ends, every driver gets zero torque and
+    leaves motor mode, the simulated plant stops, and the log is closed."""
     log_path = out or cfg.log.path or default_log_path(cfg)
     period = cfg.loop.period_s
     lockstep = cfg.loop.clock == "lockstep"
     if lockstep and not cfg.plant.simulated:
         raise ConfigError(f"{cfg.source}: loop.clock: lockstep needs a simulated plant ([plant] simulated = true)")
     model = cfg.plant.build_model()
-    bus = open_can_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
-    plant_bus = plant = plant_thread = None
-    stop_plant = threading.Event()
-    try:
+    with contextlib.ExitStack() as stack:
+        bus = open_can_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
+        stack.callback(bus.shutdown)
         drivers = [PROTOCOLS[j.protocol](j.can_id, j.limits, j.master_id) for j in cfg.joints]
         arm = ArmIO(JointBus(bus, drivers), cfg.joint_names)
-        if cfg.plant.simulated:
-            plant_bus = can.Bus(interface="virtual", channel=cfg.bus.channel, receive_own_messages=False)
-            sim_drivers = [SIM_DRIVERS[j.protocol](j.can_id, j.limits, j.master_id, j.command_timeout_s)
-                           for j in cfg.joints]
-            p = cfg.plant
-            plant = PlantServer(model, sim_drivers, plant_bus, p.q0_rad, p.qd0_rad_s, p.max_step_s,
-                                p.feedback_delay_s, p.payload)
+        plant = _start_plant(cfg, model, stack) if cfg.plant.simulated else None
         clock = LockstepClock(period, plant.step_to) if lockstep else RealtimeClock(period)
-        ctx = ControllerContext(len(cfg.joints), period, cfg.torque_limits_nm, model)
-        controller = CONTROLLERS[cfg.controller_kind](cfg.controller_params, ctx)
+        controller = CONTROLLERS[cfg.controller_kind](
+            cfg.controller_params, ControllerContext(len(cfg.joints), period, cfg.torque_limits_nm, model))
         log = McapLog(log_path, cfg.resolved, cfg.joint_names, controller.internals,
                       cfg.log.flush_interval_s, threaded=not lockstep)
+        stack.callback(log.close)
         if plant is not None:
             plant.on_event = log.event
             if not lockstep:
-                plant_thread = threading.Thread(target=plant.serve_realtime, args=(stop_plant,),
-                                                name="sim-plant", daemon=True)
-                plant_thread.start()
-        old_switch = sys.getswitchinterval()
+                stop = threading.Event()
+                thread = threading.Thread(target=plant.serve_realtime, args=(stop,), name="sim-plant", daemon=True)
+                thread.start()
+                stack.callback(thread.join)
+                stack.callback(stop.set)
+        stack.callback(clock.settle, 0.0)  # let the drivers take the stop frames
+        stack.callback(arm.stop)
         if not lockstep:
-            # A thread holding the GIL would otherwise delay the loop's wake-up by up to 5 ms.
-            sys.setswitchinterval(5e-5)
-        wall0 = time.perf_counter()
+            stack.enter_context(_realtime_process(cfg.loop.realtime_priority))
         result = LoopResult(stop_reason="not started")
+        wall0 = time.perf_counter()
         try:
             arm.enable(clock)
             clock.start()
             log.event(0.0, "start", f"{cfg.controller_kind} on {len(cfg.joints)} joints, "
                                     f"{cfg.loop.rate_hz:g} Hz {cfg.loop.clock}")
-            prog = Progress(cfg.loop.ticks, period) if progress else None
             with _stop_on_sigterm():
                 result = run_loop(cfg.loop.ticks, clock, arm, cfg.trajectory, controller,
-                                  TorqueClamp(cfg.torque_limits_nm), log, prog)
+                                  TorqueClamp(cfg.torque_limits_nm), log,
+                                  Progress(cfg.loop.ticks, period) if progress else None)
         except KeyboardInterrupt:
             result.stop_reason = "interrupted"
             log.event(result.ticks * period, "stop", "interrupted (SIGINT/SIGTERM); drivers stopped")
@@ -126,21 +130,52 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
             result.stop_reason = f"error: {e}"
             log.event(result.ticks * period, "stop", f"stopped on error: {e}")
             raise
-        else:
-            log.event(result.ticks * period, "stop", f"completed {result.ticks} ticks")
-        finally:
-            arm.stop()
-            clock.settle(0.0)  # let the drivers take the stop frames
-            sys.setswitchinterval(old_switch)
-            stop_plant.set()
-            if plant_thread is not None:
-                plant_thread.join()
-            log.close()
-        return RunResult(log_path, result, time.perf_counter() - wall0, log.dropped_ticks)
+        log.event(result.ticks * period, "stop", f"completed {result.ticks} ticks")
+        wall = time.perf_counter() - wall0
+    return RunResult(log_path, result, wall, log.dropped_ticks)
+
+
+def _start_plant(cfg: Config, model, stack: contextlib.ExitStack) -> PlantServer:
+    """The simulated arm and its drivers on their own handle to the virtual bus."""
+    plant_bus = can.Bus(interface="virtual", channel=cfg.bus.channel, receive_own_messages=False)
+    stack.callback(plant_bus.shutdown)
+    drivers = [SIM_DRIVERS[j.protocol](j.can_id, j.limits, j.master_id, j.command_timeout_s) for j in cfg.joints]
+    p = cfg.plant
+    return PlantServer(model, drivers, plant_bus, p.q0_rad, p.qd0_rad_s, p.max_step_s, p.feedback_delay_s, p.payload)
+
+
+@contextlib.contextmanager
+def _realtime_process(priority: int):
+    """Settings for a realtime run, restored afterwards.
+
+    A thread holding the GIL would otherwise delay the loop's wake-up by up to
+    5 ms, and a full garbage collection stalls it for milliseconds: per-tick
+    objects are freed by reference counting, so the cyclic collector is paused.
+    """
+    old_switch, old_policy = sys.getswitchinterval(), None
+    if priority:
+        old_policy = (os.sched_getscheduler(0), os.sched_getparam(0))
+        _set_fifo_priority(priority)
+    sys.setswitchinterval(5e-5)
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
     finally:
-        bus.shutdown()
-        if plant_bus is not None:
-            plant_bus.shutdown()
+        gc.enable()
+        gc.unfreeze()
+        sys.setswitchinterval(old_switch)
+        if old_policy is not None:
+            os.sched_setscheduler(0, old_policy[0], old_policy[1])
+
+
+def _set_fifo_priority(priority: int) -> None:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as e:
+        raise RunError(f"loop.realtime_priority: cannot run the loop at SCHED_FIFO {priority}: "
+                       f"{getattr(e, 'strerror', None) or e} (needs root or an rtprio limit)") from None
 
 
 class _stop_on_sigterm:

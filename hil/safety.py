@@ -23,5 +23,5 @@ class TorqueClamp:
 
     def apply(self, tau: np.ndarray) -> SafeCommand:
         finite = np.isfinite(tau)
-        safe = np.clip(np.where(finite, tau, 0.0), -self.limit, self.limit)
+        safe = np.minimum(np.maximum(np.where(finite, tau, 0.0), -self.limit), self.limit)
         return SafeCommand(safe, (safe != tau) | ~finite, not bool(finite.all()))

@@ -65,18 +65,21 @@ class PlantServer:
         return np.array([d.torque(t, q[i], qd[i]) for i, d in enumerate(self.drivers)])
 
     def _rk4(self, h: float) -> None:
-        t, q, qd, f = self.t, self.q, self.qd, self.model.acceleration
-        tau = self.torques(t, q, qd)
-        self._history.append((t, q, qd, tau))
-        k1q, k1v = qd, f(q, qd, tau)
-        q2, v2 = q + 0.5 * h * k1q, qd + 0.5 * h * k1v
-        k2q, k2v = v2, f(q2, v2, self.torques(t + 0.5 * h, q2, v2))
-        q3, v3 = q + 0.5 * h * k2q, qd + 0.5 * h * k2v
-        k3q, k3v = v3, f(q3, v3, self.torques(t + 0.5 * h, q3, v3))
-        q4, v4 = q + h * k3q, qd + h * k3v
-        k4q, k4v = v4, f(q4, v4, self.torques(t + h, q4, v4))
-        self.q = q + (h / 6.0) * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
-        self.qd = qd + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        n, t, f = self.model.n, self.t, self.model.acceleration
+        x = np.concatenate((self.q, self.qd))
+        tau = self.torques(t, self.q, self.qd)
+        self._history.append((t, self.q, self.qd, tau))
+
+        def xdot(t, x, tau=None):
+            q, qd = x[:n], x[n:]
+            return np.concatenate((qd, f(q, qd, self.torques(t, q, qd) if tau is None else tau)))
+
+        k1 = xdot(t, x, tau)
+        k2 = xdot(t + 0.5 * h, x + (0.5 * h) * k1)
+        k3 = xdot(t + 0.5 * h, x + (0.5 * h) * k2)
+        k4 = xdot(t + h, x + h * k3)
+        x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        self.q, self.qd = x[:n], x[n:]
 
     def _integrate(self, t_end: float) -> None:
         span = t_end - self.t
@@ -139,13 +142,24 @@ class PlantServer:
             for i in answer:
                 self._send_reply(i, state)
 
-    def serve_realtime(self, stop: threading.Event) -> None:
-        """Realtime service until ``stop`` is set: plant time follows the wall clock."""
+    def serve_realtime(self, stop: threading.Event, idle_s: float = 0.01) -> None:
+        """Realtime service until ``stop`` is set: plant time follows the wall clock.
+
+        The plant integrates up to the present whenever a frame arrives (or
+        every ``idle_s`` when none does), so the thread sleeps between frames
+        and leaves the CPU to the loop.
+        """
         t0 = time.perf_counter() - self.t
         while not stop.is_set():
-            msg = self.bus.recv(self.max_step_s)
+            msg = self.bus.recv(idle_s)
             self.advance_to(time.perf_counter() - t0)
-            if msg is not None:
+            answer = []
+            while msg is not None:  # everything that arrived together is received at one instant
                 i = self._receive(msg)
                 if i is not None:
-                    self._send_reply(i, self.sample(self.t - self.feedback_delay_s))
+                    answer.append(i)
+                msg = self.bus.recv(0.0)
+            if answer:
+                state = self.sample(self.t - self.feedback_delay_s)
+                for i in answer:
+                    self._send_reply(i, state)

@@ -1,0 +1,90 @@
+"""Benchmark: lockstep speed and realtime timing of the main job (configs/two_link_sim.toml).
+
+    python bench/bench.py            # 10 s lockstep + 10 s realtime, full logging
+    python bench/bench.py --quick    # 2 s each
+
+Prints a Markdown table (paste into README). Measured on whatever machine runs
+it; an idle machine is needed for meaningful realtime figures.
+"""
+from __future__ import annotations
+
+import argparse
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hil.analysis import read_log
+from hil.config import load_config
+from hil.runner import run, with_overrides
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _p(x, q):
+    return float(np.percentile(x, q))
+
+
+def bench(clock: str, duration_s: float, out: Path) -> dict:
+    cfg = with_overrides(load_config(ROOT / "configs" / "two_link_sim.toml"), clock, duration_s)
+    res = run(cfg, out)
+    tim = read_log(res.log_path, topics=("/timing",)).topics["/timing"]
+    phases = {k: tim[k] for k in ("read_us", "control_us", "write_us", "log_us")}
+    per_tick_wall_us = res.wall_s / res.loop.ticks * 1e6
+    accounted = sum(np.mean(v) for v in phases.values())
+    return {
+        "clock": clock, "ticks": res.loop.ticks, "wall_s": res.wall_s,
+        "speed": res.loop.ticks * cfg.loop.period_s / res.wall_s,
+        "tick_us": per_tick_wall_us,
+        "phases": {k: (float(np.median(v)), _p(v, 99)) for k, v in phases.items()},
+        # lockstep: the rest of a tick is the simulated plant (integration + its bus traffic)
+        "plant_us": per_tick_wall_us - accounted if clock == "lockstep" else None,
+        "lateness": (_p(tim["lateness_us"], 50), _p(tim["lateness_us"], 99), float(np.max(tim["lateness_us"]))),
+        "overrun_pct": 100.0 * float(np.mean(tim["overrun"])),
+        "dropped": res.dropped_ticks,
+    }
+
+
+def machine_floor(duration_s: float, period_s: float = 1e-3, spin_s: float = 2e-4) -> tuple:
+    """Lateness of a bare sleep-then-spin loop doing nothing: this machine's own jitter."""
+    lat = []
+    t0 = time.perf_counter()
+    for k in range(int(duration_s / period_s)):
+        deadline = t0 + k * period_s
+        remaining = deadline - time.perf_counter()
+        if remaining > spin_s:
+            time.sleep(remaining - spin_s)
+        while time.perf_counter() < deadline:
+            pass
+        lat.append((time.perf_counter() - deadline) * 1e6)
+    lat = np.array(lat)
+    return _p(lat, 50), _p(lat, 99), float(lat.max()), 100.0 * float(np.mean(lat > period_s * 1e6))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    d = 2.0 if args.quick else 10.0
+    with tempfile.TemporaryDirectory() as tmp:
+        results = [bench("lockstep", d, Path(tmp) / "ls.mcap"), bench("realtime", d, Path(tmp) / "rt.mcap")]
+    floor = machine_floor(d)
+    print(f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}, "
+          f"{time.strftime('%Y-%m-%d')}; 2-link arm, 1 kHz, 2 MIT joints on python-can 'virtual', every tick logged\n")
+    print("| clock | ticks | wall [s] | x real time | tick [us] | read p50/p99 | control p50/p99 | write p50/p99 "
+          "| log p50/p99 | plant [us] | lateness p50/p99/max [us] | overruns | dropped |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in results:
+        ph = " | ".join(f"{a:.1f} / {b:.1f}" for a, b in r["phases"].values())
+        plant = f"{r['plant_us']:.1f}" if r["plant_us"] is not None else "(own thread)"
+        la = "/".join(f"{x:.0f}" for x in r["lateness"])
+        print(f"| {r['clock']} | {r['ticks']} | {r['wall_s']:.2f} | {r['speed']:.1f} | {r['tick_us']:.1f} | {ph} "
+              f"| {plant} | {la} | {r['overrun_pct']:.2f}% | {r['dropped']} |")
+    print(f"| bare sleep+spin loop, no work (machine floor) | {int(d * 1000)} | | | | | | | | | "
+          f"{floor[0]:.0f}/{floor[1]:.0f}/{floor[2]:.0f} | {floor[3]:.2f}% (> 1 period late) | |")
+
+
+if __name__ == "__main__":
+    main()
