@@ -1,0 +1,62 @@
+"""Trajectories are consistent with their derivatives; every shipped config runs."""
+import numpy as np
+import pytest
+
+from hil.analysis import analyze
+from hil.config import load_config
+from hil.runner import run
+from hil.table import Table
+from hil.trajectories import TRAJECTORIES
+
+from conftest import CONFIGS
+
+PARAMS = {
+    "step": {"target_rad": [1.0, -0.5], "initial_rad": [0.2, 0.0], "at_s": 0.3},
+    "one_minus_cos": {"offset_rad": [0.1, -0.2], "amplitude_rad": [0.5, 0.3], "frequency_hz": [0.5, 1.5]},
+    "sine": {"offset_rad": 0.0, "amplitude_rad": [0.5, 0.3], "frequency_hz": 2.0, "phase_rad": [0.0, 1.0]},
+    "min_jerk": {"start_rad": [0.0, 1.0], "target_rad": [1.0, -0.5], "duration_s": 1.2, "at_s": 0.2},
+}
+
+
+@pytest.mark.parametrize("kind", sorted(TRAJECTORIES))
+def test_velocity_and_acceleration_are_the_derivatives(kind):
+    tr = TRAJECTORIES[kind].parse(Table(dict(PARAMS[kind]), "trajectory", "test"), 2)
+    h = 1e-5
+    for t in np.linspace(0.05, 2.0, 37):
+        if kind == "step" and abs(t - 0.3) < 2 * h:
+            continue
+        r, rp, rm = tr.sample(t), tr.sample(t + h), tr.sample(t - h)
+        assert np.allclose((rp.q_d - rm.q_d) / (2 * h), r.qd_d, atol=1e-5)
+        assert np.allclose((rp.qd_d - rm.qd_d) / (2 * h), r.qdd_d, atol=1e-3)
+
+
+def test_trajectory_end_points():
+    oc = TRAJECTORIES["one_minus_cos"].parse(Table(dict(PARAMS["one_minus_cos"]), "", "t"), 2).sample(0.0)
+    assert np.allclose(oc.q_d, [0.1, -0.2]) and np.allclose(oc.qd_d, 0)  # starts at rest at the offset
+    mj = TRAJECTORIES["min_jerk"].parse(Table(dict(PARAMS["min_jerk"]), "", "t"), 2)
+    for t, q in ((0.0, [0.0, 1.0]), (0.2, [0.0, 1.0]), (1.4, [1.0, -0.5]), (9.0, [1.0, -0.5])):
+        r = mj.sample(t)
+        assert np.allclose(r.q_d, q) and np.allclose(r.qd_d, 0) and np.allclose(r.qdd_d, 0)
+    assert np.allclose(mj.sample(0.8).q_d, [0.5, 0.25])  # halfway in time is halfway in space
+    st = TRAJECTORIES["step"].parse(Table(dict(PARAMS["step"]), "", "t"), 2)
+    assert np.allclose(st.sample(0.29).q_d, [0.2, 0.0]) and np.allclose(st.sample(0.3).q_d, [1.0, -0.5])
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in CONFIGS.glob("*.toml")))
+def test_every_shipped_config_runs_and_tracks(name, tmp_path):
+    cfg = load_config(CONFIGS / name)
+    res = run(cfg, tmp_path / "run.mcap")
+    m = analyze(res.log_path)
+    assert m["ticks"] == cfg.loop.ticks
+    for j in m["joints"]:
+        assert j["settling_time_s"] is not None, (name, j)
+
+
+def test_payload_grasp_is_an_event_and_pid_recovers(tmp_path):
+    res = run(load_config(CONFIGS / "one_link_sim.toml"), tmp_path / "p.mcap")
+    m = analyze(res.log_path)
+    grasp = [e for e in m["events"] if e["kind"] == "payload_attach"]
+    assert len(grasp) == 1 and grasp[0]["t_s"] == pytest.approx(4.0)
+    after = analyze(res.log_path, window="4.0:")
+    assert after["joints"][0]["max_error_rad"] > 0.005  # the grasp disturbed the joint ...
+    assert abs(after["joints"][0]["final_error_rad"]) < 0.005  # ... and the integrator took it out
