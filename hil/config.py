@@ -182,7 +182,7 @@ def parse_config(raw: dict, source: Path) -> Config:
 
     ct = root.table("controller", required=True)
     kind = ct.string("kind", choices=CONTROLLERS)
-    params = CONTROLLERS[kind].parse(ct, n, has_model=True)
+    params = CONTROLLERS[kind].parse(ct, n)
     ct.done()
     tt = root.table("trajectory", required=True)
     tkind = tt.string("kind", choices=TRAJECTORIES)

@@ -29,7 +29,7 @@ class Controller(ABC):
 
     @classmethod
     @abstractmethod
-    def parse(cls, t: Table, n: int, has_model: bool) -> Any:
+    def parse(cls, t: Table, n: int) -> Any:
         """Validate this controller's keys of ``[controller]``; return its parameters."""
 
     @abstractmethod

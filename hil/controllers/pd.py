@@ -29,12 +29,9 @@ class PD(Controller):
     internals = ("tau_g",)
 
     @classmethod
-    def parse(cls, t: Table, n: int, has_model: bool) -> PDParams:
-        p = PDParams(t.per_joint("kp", n, min=0.0), t.per_joint("kd", n, min=0.0),
-                     t.boolean("gravity_compensation", False))
-        if p.gravity_compensation and not has_model:
-            raise t.error("gravity_compensation", "needs an arm model ([plant] with model and links)")
-        return p
+    def parse(cls, t: Table, n: int) -> PDParams:
+        return PDParams(t.per_joint("kp", n, min=0.0), t.per_joint("kd", n, min=0.0),
+                        t.boolean("gravity_compensation", False))
 
     def __init__(self, params: PDParams, ctx: ControllerContext):
         self.p = params
