@@ -127,6 +127,15 @@ def analyze(path: str | Path, window: str | None = None, tol_rad: float | None =
         })
     tsel = (tim["t_s"] >= lo) & (tim["t_s"] <= hi)
     rate = float(log.config["loop"]["rate_hz"])
+    ctrl = log.topics["/controller"]
+    lyapunov = None
+    if "V" in ctrl:  # the Lyapunov monitor: on a matched model V must not increase
+        V, tv = ctrl["V"][sel], ts
+        dV = np.diff(V)
+        k = int(np.argmax(dV)) if dV.size else 0
+        lyapunov = {"V_initial": float(V[0]), "V_final": float(V[-1]),
+                    "max_increase": float(dV[k]) if dV.size else 0.0,
+                    "max_increase_t_s": float(tv[k + 1]) if dV.size else None}
     return {
         "log": str(log.path),
         "ticks": int(tsel.sum()),
@@ -141,5 +150,6 @@ def analyze(path: str | Path, window: str | None = None, tol_rad: float | None =
             "compute_us": _pct(tim["compute_us"][tsel]),
             "overruns": int(np.sum(tim["overrun"][tsel])),
         },
+        "lyapunov": lyapunov,
         "events": [{"t_s": e["t_s"], "kind": e["kind"], "message": e["message"]} for e in log.events],
     }

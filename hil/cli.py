@@ -33,6 +33,10 @@ def format_summary(m: dict) -> str:
     lines.append(f"timing [us]  lateness p50 {_fmt(la['p50'], '.1f')}  p99 {_fmt(la['p99'], '.1f')}  "
                  f"max {_fmt(la['max'], '.1f')}   compute p50 {_fmt(co['p50'], '.1f')}  p99 {_fmt(co['p99'], '.1f')}  "
                  f"max {_fmt(co['max'], '.1f')}   overruns {t['overruns']}")
+    if m.get("lyapunov"):
+        ly = m["lyapunov"]
+        lines.append(f"Lyapunov V  {ly['V_initial']:.6g} -> {ly['V_final']:.6g}, largest one-tick increase "
+                     f"{ly['max_increase']:.3g} (t = {_fmt(ly['max_increase_t_s'], '.3f')} s)")
     shown = [e for e in m["events"] if e["kind"] not in ("start", "stop")]
     for e in shown:
         lines.append(f"event  t = {e['t_s']:.3f} s  {e['kind']}: {e['message']}")

@@ -22,7 +22,7 @@ import numpy as np
 
 from firmware_bridge.protocols import PROTOCOLS
 from firmware_bridge.protocols.mit import KD_MAX, KP_MAX, MOTOR_MODELS, MitLimits
-from hil.controllers import CONTROLLERS
+from hil.controllers import CONTROLLERS, ControllerContext
 from hil.table import ConfigError, Table
 from hil.trajectories import TRAJECTORIES, Trajectory
 from sim_plant.dynamics import MODELS, Link
@@ -97,6 +97,7 @@ class Config:
     joints: list[JointConfig]
     controller_kind: str
     controller_params: Any
+    controller_context: ControllerContext
     trajectory: Trajectory
     log: LogConfig
     resolved: dict  # every key as used, defaults filled in; stored in the log
@@ -107,7 +108,12 @@ class Config:
 
     @property
     def torque_limits_nm(self) -> np.ndarray:
-        return np.array([j.torque_limit_nm for j in self.joints])
+        return self.controller_context.torque_limit_nm
+
+    @property
+    def model(self):
+        """The configured arm model (the plant's, and the model-based controllers' nominal one)."""
+        return self.controller_context.model
 
 
 def apply_overrides(raw: dict, overrides: list[str], source: str) -> None:
@@ -182,7 +188,9 @@ def parse_config(raw: dict, source: Path) -> Config:
 
     ct = root.table("controller", required=True)
     kind = ct.string("kind", choices=CONTROLLERS)
-    params = CONTROLLERS[kind].parse(ct, n)
+    torque_limits = np.array([j.torque_limit_nm for j in joints])
+    ctx = ControllerContext(n, loop.period_s, torque_limits, plant.build_model())
+    params = CONTROLLERS[kind].parse(ct, ctx)
     ct.done()
     tt = root.table("trajectory", required=True)
     tkind = tt.string("kind", choices=TRAJECTORIES)
@@ -190,7 +198,7 @@ def parse_config(raw: dict, source: Path) -> Config:
     tt.done()
     log = _log(root.table("log") or Table({}, "log", str(source)), source)
     root.done()
-    return Config(source, loop, plant, bus, joints, kind, params, trajectory, log, root.resolved)
+    return Config(source, loop, plant, bus, joints, kind, params, ctx, trajectory, log, root.resolved)
 
 
 def _loop(t: Table) -> LoopConfig:

@@ -35,6 +35,7 @@ PER_TICK_TOPICS = ("/joint_state", "/reference", "/command", "/controller", "/ti
 _NUM = {"type": "number"}
 _NUMS = {"type": "array", "items": _NUM}
 _BOOLS = {"type": "array", "items": {"type": "boolean"}}
+_SIGNAL = {"type": ["number", "array"], "items": _NUM}  # a controller internal: scalar or vector
 _OPT = orjson.OPT_SERIALIZE_NUMPY
 
 
@@ -61,7 +62,7 @@ class McapLog:
             "/reference": ("hil.Reference", {"position_rad": _NUMS, "velocity_rad_s": _NUMS,
                                              "acceleration_rad_s2": _NUMS}),
             "/command": ("hil.Command", {"requested_nm": _NUMS, "torque_nm": _NUMS, "clamped": _BOOLS}),
-            "/controller": ("hil.ControllerInternals", {name: _NUMS for name in controller_internals}),
+            "/controller": ("hil.ControllerInternals", {name: _SIGNAL for name in controller_internals}),
             "/timing": ("hil.Timing", {k: _NUM for k in ("tick", "scheduled_s", "start_s", "lateness_us", "read_us",
                                                            "control_us", "write_us", "compute_us", "log_us")}
                         | {"overrun": {"type": "boolean"}}),

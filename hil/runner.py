@@ -21,7 +21,7 @@ from firmware_bridge.transport import open_can_bus
 from hil.arm import ArmIO
 from hil.clock import LockstepClock, RealtimeClock
 from hil.config import Config, ConfigError
-from hil.controllers import CONTROLLERS, ControllerContext
+from hil.controllers import CONTROLLERS
 from hil.log import McapLog
 from hil.loop import LoopResult, run_loop
 from hil.safety import TorqueClamp
@@ -86,7 +86,7 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
     lockstep = cfg.loop.clock == "lockstep"
     if lockstep and not cfg.plant.simulated:
         raise ConfigError(f"{cfg.source}: loop.clock: lockstep needs a simulated plant ([plant] simulated = true)")
-    model = cfg.plant.build_model()
+    model = cfg.model
     with contextlib.ExitStack() as stack:
         bus = open_can_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
         stack.callback(bus.shutdown)
@@ -94,8 +94,7 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
         arm = ArmIO(JointBus(bus, drivers), cfg.joint_names)
         plant = _start_plant(cfg, model, stack) if cfg.plant.simulated else None
         clock = LockstepClock(period, plant.step_to) if lockstep else RealtimeClock(period)
-        controller = CONTROLLERS[cfg.controller_kind](
-            cfg.controller_params, ControllerContext(len(cfg.joints), period, cfg.torque_limits_nm, model))
+        controller = CONTROLLERS[cfg.controller_kind](cfg.controller_params, cfg.controller_context)
         log = McapLog(log_path, cfg.resolved, cfg.joint_names, controller.internals,
                       cfg.log.flush_interval_s, threaded=not lockstep)
         stack.callback(log.close)

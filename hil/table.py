@@ -88,14 +88,14 @@ class Table:
         return self._keep(key, v)
 
     def per_joint(self, key: str, n: int, default: Any = REQUIRED, *, min: float | None = None,
-                  max: float | None = None, strict_min: bool = False) -> np.ndarray:
-        """A number for every joint: an array of ``n`` numbers, or one number for all."""
+                  max: float | None = None, strict_min: bool = False, each: str = "joint") -> np.ndarray:
+        """A number for every joint (or every ``each``): an array of ``n`` numbers, or one number for all."""
         v = self._raw(key, default)
         if v is None:
             return None
         values = v if isinstance(v, list) else [v]
         if isinstance(v, list) and len(v) != n:
-            raise self.error(key, f"expected {n} values (one per joint), got {len(v)}")
+            raise self.error(key, f"expected {n} values (one per {each}), got {len(v)}")
         out = []
         for x in values:
             if isinstance(x, bool) or not isinstance(x, (int, float)):

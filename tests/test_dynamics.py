@@ -140,3 +140,45 @@ def test_feedback_delay_reports_an_older_state(links):
     assert np.abs(seen[0.0][-1, 0]) > 0.1  # the arm fell: the test sees motion
     assert np.allclose(seen[period][1:], seen[0.0][:-1], atol=2 * 25 / 65535)
     assert not np.allclose(seen[period][1:], seen[0.0][1:], atol=2 * 25 / 65535)
+
+
+@pytest.mark.parametrize("gravity", [0.0, 9.81])
+@pytest.mark.parametrize("friction", [False, True])
+def test_regressor_identity(links, rng, gravity, friction):
+    """Y(q, q', q_r', q_r'') a = H q_r'' + C(q, q') q_r' + g(q) [+ D q_r'] at random states."""
+    lossy = [Link(l.mass, l.length, l.com, l.com_angle_rad, l.inertia, 0.05 * (i + 1), 0.0)
+             for i, l in enumerate(links)]
+    for arm in (TwoLink(lossy, gravity), OneLink(lossy[:1], gravity), TwoLink(lossy, gravity).with_tip_mass(0.4)):
+        a = arm.parameters(friction)
+        assert len(a) == len(arm.parameter_names(friction))
+        for _ in range(20):
+            q, qd, vr, ar = (rng.uniform(-3, 3, arm.n) for _ in range(4))
+            Y = arm.regressor(q, qd, vr, ar, friction)
+            want = arm.inertia_matrix(q) @ ar + arm.coriolis_matrix(q, qd) @ vr + arm.gravity_torque(q)
+            if friction:
+                want = want + arm.viscous * vr
+            assert np.allclose(Y @ a, want, atol=1e-12)
+
+
+def test_two_link_parameters_follow_slotine_li(links):
+    arm = TwoLink(links, 0.0)
+    l1, l2 = links
+    delta_e = -l2.com_angle_rad  # measured clockwise from the link axis
+    me, lce, Ie = l2.mass, l2.com, l2.inertia
+    assert np.allclose(arm.parameters(), [
+        l1.inertia + l1.mass * l1.com**2 + Ie + me * lce**2 + me * l1.length**2,
+        Ie + me * lce**2, me * l1.length * lce * math.cos(delta_e), me * l1.length * lce * math.sin(delta_e)])
+
+
+def test_jacobian_matches_kinematics(links, rng):
+    arm = TwoLink(links, 9.81)
+    for _ in range(10):
+        q, qd = rng.uniform(-3, 3, 2), rng.uniform(-2, 2, 2)
+        J = arm.jacobian(q)
+        h = 1e-6
+        numeric = np.column_stack([(arm.tip_position(q + h * e) - arm.tip_position(q - h * e)) / (2 * h)
+                                   for e in np.eye(2)])
+        assert np.allclose(J, numeric, atol=1e-8)
+        Jdot = (arm.jacobian(q + h * qd) - arm.jacobian(q - h * qd)) / (2 * h)
+        assert np.allclose(arm.jacobian_dot(q, qd), Jdot, atol=1e-7)
+        assert np.linalg.det(J) == pytest.approx(links[0].length * links[1].length * math.sin(q[1]))

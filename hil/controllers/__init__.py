@@ -6,8 +6,9 @@ A user adds a law by subclassing :class:`Controller` and calling
 from hil.controllers.base import Controller, ControllerContext
 from hil.controllers.pd import PD
 from hil.controllers.pid import PID
+from hil.controllers.slotine_li import SlotineLi
 
-CONTROLLERS: dict[str, type[Controller]] = {"pd": PD, "pid": PID}
+CONTROLLERS: dict[str, type[Controller]] = {"pd": PD, "pid": PID, "slotine_li": SlotineLi}
 
 
 def register_controller(kind: str, cls: type[Controller]) -> None:

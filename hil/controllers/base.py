@@ -29,8 +29,10 @@ class Controller(ABC):
 
     @classmethod
     @abstractmethod
-    def parse(cls, t: Table, n: int) -> Any:
-        """Validate this controller's keys of ``[controller]``; return its parameters."""
+    def parse(cls, t: Table, ctx: ControllerContext) -> Any:
+        """Validate this controller's keys of ``[controller]``; return its parameters.
+
+        Raise ``t.error(key, problem)`` for a bad value (it names the key path)."""
 
     @abstractmethod
     def __init__(self, params: Any, ctx: ControllerContext):

@@ -29,7 +29,8 @@ class PD(Controller):
     internals = ("tau_g",)
 
     @classmethod
-    def parse(cls, t: Table, n: int) -> PDParams:
+    def parse(cls, t: Table, ctx: ControllerContext) -> PDParams:
+        n = ctx.n
         return PDParams(t.per_joint("kp", n, min=0.0), t.per_joint("kd", n, min=0.0),
                         t.boolean("gravity_compensation", False))
 

@@ -31,7 +31,8 @@ class PID(Controller):
     internals = ("integral_rad_s", "tau_i")
 
     @classmethod
-    def parse(cls, t: Table, n: int) -> PIDParams:
+    def parse(cls, t: Table, ctx: ControllerContext) -> PIDParams:
+        n = ctx.n
         i_limit = t.per_joint("i_limit_nm", n, None, min=0.0)
         return PIDParams(t.per_joint("kp", n, min=0.0), t.per_joint("ki", n, min=0.0),
                          t.per_joint("kd", n, min=0.0), np.full(n, np.inf) if i_limit is None else i_limit)

@@ -79,6 +79,21 @@ class ArmModel(ABC):
     def with_tip_mass(self, mass: float) -> ArmModel:
         """The same arm with a point mass [kg] rigidly attached at the last link's tip."""
 
+    @abstractmethod
+    def parameter_names(self, friction: bool = False) -> list[str]:
+        """Names of the entries of the parameter vector a, in order."""
+
+    @abstractmethod
+    def parameters(self, friction: bool = False) -> np.ndarray:
+        """This arm's parameter vector a (the true values the adaptive laws estimate)."""
+
+    @abstractmethod
+    def regressor(self, q: np.ndarray, qd: np.ndarray, qr_d: np.ndarray, qr_dd: np.ndarray,
+                  friction: bool = False) -> np.ndarray:
+        """Y(q, q', q_r', q_r''), n x len(a), with Y a = H q_r'' + C(q, q') q_r' + g(q)
+        [+ D q_r' when ``friction``] (paper eq. 11-12 and 19-20). Gravity columns
+        are present only when gravity_m_s2 != 0."""
+
     def friction_torque(self, qd: np.ndarray) -> np.ndarray:
         """D q' + F_c tanh(q' / v): viscous plus smoothed Coulomb friction."""
         return self.viscous * qd + self.coulomb * np.tanh(qd / self.coulomb_velocity_rad_s)

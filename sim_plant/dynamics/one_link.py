@@ -35,5 +35,22 @@ class OneLink(ArmModel):
     def acceleration(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
         return (tau - self.friction_torque(qd) - self.gravity_torque(q)) / self._H[0, 0]
 
+    # a = [I + m c^2, g m c cos(delta), -g m c sin(delta)] (gravity) [, D] (friction):
+    # H = a1, g(q) = a2 cos q + a3 sin q.
+    def parameter_names(self, friction: bool = False) -> list[str]:
+        names = ["H"] + (["g_cos", "g_sin"] if self.gravity_m_s2 else [])
+        return names + (["D"] if friction else [])
+
+    def parameters(self, friction: bool = False) -> np.ndarray:
+        link = self.links[0]
+        a = [self._H[0, 0]]
+        if self.gravity_m_s2:
+            a += [self._mgc * math.cos(link.com_angle_rad), -self._mgc * math.sin(link.com_angle_rad)]
+        return np.array(a + ([link.viscous] if friction else []))
+
+    def regressor(self, q, qd, qr_d, qr_dd, friction: bool = False) -> np.ndarray:
+        row = [qr_dd[0]] + ([math.cos(q[0]), math.sin(q[0])] if self.gravity_m_s2 else [])
+        return np.array([row + ([qr_d[0]] if friction else [])])
+
     def with_tip_mass(self, mass: float) -> OneLink:
         return OneLink([self.links[0].with_tip_mass(mass)], self.gravity_m_s2, self.coulomb_velocity_rad_s)

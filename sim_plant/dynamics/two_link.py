@@ -67,6 +67,67 @@ class TwoLink(ArmModel):
         det = H11 * H22 - H12 * H12
         return np.array([(H22 * r1 - H12 * r2) / det, (H11 * r2 - H12 * r1) / det])
 
+    # Slotine and Li's parameters, with delta_e = -delta2 the forearm's centre-of-mass
+    # angle measured clockwise: a1 = I1 + m1 c1^2 + I2 + m2 c2^2 + m2 l1^2,
+    # a2 = I2 + m2 c2^2, a3 = m2 l1 c2 cos(delta_e), a4 = m2 l1 c2 sin(delta_e), so that
+    # H11 = a1 + 2 a3 cos q2 + 2 a4 sin q2, H12 = a2 + a3 cos q2 + a4 sin q2, H22 = a2 and
+    # h sin(q2 + delta2) = a3 sin q2 - a4 cos q2. Gravity adds a5..a8 with
+    # g1 = a5 cos q1 + a6 sin q1 + a7 cos q12 + a8 sin q12, g2 = a7 cos q12 + a8 sin q12:
+    # a5 = g (m1 c1 cos d1 + m2 l1), a6 = -g m1 c1 sin d1, a7 = g m2 c2 cos d2, a8 = -g m2 c2 sin d2.
+    # Friction adds the viscous coefficients D1, D2.
+    def parameter_names(self, friction: bool = False) -> list[str]:
+        names = ["a1", "a2", "a3", "a4"] + (["a5", "a6", "a7", "a8"] if self.gravity_m_s2 else [])
+        return names + (["D1", "D2"] if friction else [])
+
+    def parameters(self, friction: bool = False) -> np.ndarray:
+        l1, l2 = self.links
+        a = [self._H11_const, self._H22, self._h * math.cos(self._d2), -self._h * math.sin(self._d2)]
+        if self.gravity_m_s2:
+            g = self.gravity_m_s2
+            a += [g * (l1.mass * l1.com * math.cos(self._d1) + l2.mass * l1.length),
+                  -g * l1.mass * l1.com * math.sin(self._d1),
+                  g * l2.mass * l2.com * math.cos(self._d2), -g * l2.mass * l2.com * math.sin(self._d2)]
+        return np.array(a + (list(self.viscous) if friction else []))
+
+    def regressor(self, q, qd, qr_d, qr_dd, friction: bool = False) -> np.ndarray:
+        c2, s2 = math.cos(q[1]), math.sin(q[1])
+        w1, w2 = qd
+        v1, v2 = qr_d
+        A1, A2 = qr_dd
+        k = w2 * v1 + (w1 + w2) * v2  # -(C q_r')_1 / (h sin(q2 + delta2))
+        rows = [[A1, A2, c2 * (2 * A1 + A2) - s2 * k, s2 * (2 * A1 + A2) + c2 * k],
+                [0.0, A1 + A2, c2 * A1 + s2 * w1 * v1, s2 * A1 - c2 * w1 * v1]]
+        if self.gravity_m_s2:
+            c1, s1 = math.cos(q[0]), math.sin(q[0])
+            c12, s12 = math.cos(q[0] + q[1]), math.sin(q[0] + q[1])
+            rows[0] += [c1, s1, c12, s12]
+            rows[1] += [0.0, 0.0, c12, s12]
+        if friction:
+            rows[0] += [v1, 0.0]
+            rows[1] += [0.0, v2]
+        return np.array(rows)
+
+    # -- kinematics of the tip (the end effector) in the arm's plane --------
+    def tip_position(self, q: np.ndarray) -> np.ndarray:
+        l1, l2 = self.links[0].length, self.links[1].length
+        return np.array([l1 * math.cos(q[0]) + l2 * math.cos(q[0] + q[1]),
+                         l1 * math.sin(q[0]) + l2 * math.sin(q[0] + q[1])])
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """J(q) with x' = J q' for the tip position x [m]; det J = l1 l2 sin q2."""
+        l1, l2 = self.links[0].length, self.links[1].length
+        s1, c1 = math.sin(q[0]), math.cos(q[0])
+        s12, c12 = math.sin(q[0] + q[1]), math.cos(q[0] + q[1])
+        return np.array([[-l1 * s1 - l2 * s12, -l2 * s12], [l1 * c1 + l2 * c12, l2 * c12]])
+
+    def jacobian_dot(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        l1, l2 = self.links[0].length, self.links[1].length
+        s1, c1 = math.sin(q[0]), math.cos(q[0])
+        s12, c12 = math.sin(q[0] + q[1]), math.cos(q[0] + q[1])
+        w1, w12 = qd[0], qd[0] + qd[1]
+        return np.array([[-l1 * c1 * w1 - l2 * c12 * w12, -l2 * c12 * w12],
+                         [-l1 * s1 * w1 - l2 * s12 * w12, -l2 * s12 * w12]])
+
     def with_tip_mass(self, mass: float) -> TwoLink:
         return TwoLink([self.links[0], self.links[1].with_tip_mass(mass)],
                        self.gravity_m_s2, self.coulomb_velocity_rad_s)
