@@ -104,3 +104,88 @@ def test_slotine_li_through_the_bus_tracks_and_adapts_after_a_grasp(tmp_path):
     before_grasp = analyze(res.log_path, window="7:10")
     for j0, j1 in zip(first["joints"], before_grasp["joints"]):
         assert j1["rms_error_rad"] < j0["rms_error_rad"]  # it learns: same motion, smaller error
+
+
+# -- hyperstability family -------------------------------------------------------------
+
+PAPER = CONFIGS / "paper"
+
+
+@pytest.mark.parametrize("config, overrides, message", [
+    ("fig11_mrac.toml", ["controller.cv=0.01"], "need C_v F_v > C_p M: 0.01 x 20 = 0.2 is not above 1 x 1"),
+    ("fig14_mrac.toml", ["controller.cv=0.1"], "not strictly positive real"),
+    ("fig14_pid_mrac.toml", ["controller.fv=[20, 0.02]"], "not strictly positive real"),
+])
+def test_gains_that_break_spr_are_refused(config, overrides, message):
+    from hil.config import ConfigError
+    with pytest.raises(ConfigError) as err:
+        load_config(PAPER / config, overrides)
+    assert "controller.cv: gains make (C_v s + C_p)(M s^2 + F_v s + F_p)^-1 not strictly positive real" in str(err.value)
+    assert message in str(err.value)
+
+
+def test_spr_boundary_for_one_joint():
+    from hil.controllers.mrac import spr_violation
+    M = [np.array([[2.0]])]
+    one = np.ones(1)
+    assert spr_violation(one, 4.0 * one, 20 * one, 0.51 * one, M) is None  # C_v F_v = 2.04 > 2
+    assert spr_violation(one, 4.0 * one, 20 * one, 0.49 * one, M) is not None
+
+
+def _linear_model_response(gains, r, T, dt, x0=0.0, pid=False):
+    """x'' = u with u = I-PD (MRAC) or PID (PID+MRAC) on r - x: the ideal closed loop."""
+    kp, ki, kd = gains
+    x, v, z, out = x0, 0.0, 0.0, []
+    for _ in range(int(T / dt)):
+        z += dt * (r - x)
+        u = (kp * (r - x) + ki * z - kd * v) if pid else (ki * z - kp * x - kd * v)
+        x, v = x + dt * v + 0.5 * dt * dt * u, v + dt * u
+        out.append(x)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("kind", ["mrac", "pid_mrac"])
+def test_with_exact_estimates_the_arm_follows_the_linear_model(tmp_path, kind):
+    """M_hat = M and N_hat = N from the start: e stays ~0 and x_p is the model's response.
+
+    The driver's velocity range is narrowed to +-5 rad/s: the 12-bit velocity field reads
+    -half a quantum at rest (-0.012 rad/s over +-50 rad/s), and the reference model
+    x_m'' = u integrates that bias into e (seen: e = 0.076 rad after 8 s at +-50 rad/s)."""
+    ideal = _linear_model_response((5.0, 1.0, 3.0), 1.0, 8.0, 1e-3, pid=kind == "pid_mrac")
+    deviation = {}
+    for start in ("exact", "zero"):
+        over = ["loop.duration_s=8", f"controller.kind='{kind}'", "joints.0.v_max=5.0"]
+        if start == "exact":
+            over += ["controller.m_hat0=1.0", "controller.n_hat0=[9.81, 0.0]"]
+        log = read_log(run(load_config(PAPER / "fig11_mrac.toml", over), tmp_path / f"{start}.mcap").log_path)
+        q = log.topics["/joint_state"]["position_rad"][:, 0]
+        deviation[start] = np.max(np.abs(q[1:] - ideal[:-1]))
+        if start == "exact":
+            assert np.max(np.abs(log.topics["/controller"]["e"])) < 0.01
+    # within the settling tolerance (2% of the step) of the ideal closed loop ...
+    assert deviation["exact"] < 0.02
+    # ... which a run that must first learn M and N is not
+    assert deviation["zero"] > 5 * deviation["exact"]
+
+
+def test_paper_figure_11_mrac_and_pid_mrac(tmp_path):
+    """Measured: MRAC settles in ~17 s without overshoot; PID+MRAC overshoots, then settles in ~10 s."""
+    m = {}
+    for kind in ("mrac", "pid_mrac"):
+        path = run(load_config(PAPER / f"fig11_{kind}.toml", ["loop.duration_s=30"]), tmp_path / f"{kind}.mcap").log_path
+        q = read_log(path).topics["/joint_state"]["position_rad"][:, 0]
+        m[kind] = (analyze(path)["joints"][0]["settling_time_s"], q.max() - 1.0)
+    assert 12.0 < m["mrac"][0] < 25.0 and m["mrac"][1] < 0.01
+    assert 5.0 < m["pid_mrac"][0] < 15.0 and m["pid_mrac"][1] > 0.1
+    assert m["pid_mrac"][0] < m["mrac"][0]
+
+
+def test_paper_figure_11_pid_cannot_hold_this_plant(tmp_path):
+    """K_p = 5 is below the gravity stiffness m g l sin(1 rad) = 8.25 N·m/rad at the target:
+    linearised there, M s^3 + K_d s^2 + (K_p - m g l sin 1) s + K_i has a negative
+    coefficient, so the set-point is unstable; the run never settles."""
+    cfg = load_config(PAPER / "fig11_pid.toml", ["loop.duration_s=30"])
+    link = cfg.plant.links[0]
+    assert 5.0 - link.mass * 9.81 * link.com * math.sin(1.0) < 0
+    m = analyze(run(cfg, tmp_path / "pid.mcap").log_path)
+    assert m["joints"][0]["settling_time_s"] is None and m["joints"][0]["max_error_rad"] > 1.0

@@ -94,6 +94,11 @@ class ArmModel(ABC):
         [+ D q_r' when ``friction``] (paper eq. 11-12 and 19-20). Gravity columns
         are present only when gravity_m_s2 != 0."""
 
+    def gravity_regressor(self, q: np.ndarray) -> np.ndarray:
+        """G(q), n x len(a), with g(q) = G(q) a (the gravity columns of :meth:`regressor`)."""
+        zero = np.zeros(self.n)
+        return self.regressor(q, zero, zero, zero)
+
     def friction_torque(self, qd: np.ndarray) -> np.ndarray:
         """D q' + F_c tanh(q' / v): viscous plus smoothed Coulomb friction."""
         return self.viscous * qd + self.coulomb * np.tanh(qd / self.coulomb_velocity_rad_s)

@@ -1,0 +1,153 @@
+"""Model reference adaptive control from hyperstability (paper section 3, eq. 46-57;
+Horowitz-Tomizuka for one joint, Sadegh-Horowitz style for more).
+
+    u     = K_I int(r - x_p) dt - K_p x_p - K_d x_v                      (eq. 46)
+    tau   = M_hat u + N_hat - F_p e - F_v e'                             (eq. 46)
+    x_m'' = u,   e = x_p - x_m                  (the reference model: the ideal unit-inertia plant)
+    y     = C_p e + C_v e'
+
+With the plant M x_p'' + N = tau this gives M e'' + F_v e' + F_p e = w,
+w = (M_hat - M) u + (N_hat - N) (eq. 48-49), so the linear block from w to y is
+G(s) = (C_v s + C_p)(M s^2 + F_v s + F_p)^-1. If G is strictly positive real
+and the adaptation makes int y^T w dt >= -gamma_0^2, Popov's hyperstability
+theorem gives e -> 0, and x_p follows the linear model x'' = u. The adaptation
+laws that do so (eq. 55-57, derived here because the paper's signs follow
+e = x_m - x_p while eq. 46 needs e = x_p - x_m for stable feedback):
+
+    m_hat_ii' = -k_M y_i u_i,   m_hat_ij' = -k_M (y_i u_j + y_j u_i)    (eq. 55-56)
+    n_hat'    = -k_N Phi(x_p, x_v)^T y,   N_hat = Phi n_hat              (eq. 57)
+
+M_hat is a constant symmetric matrix (the paper treats M as constant while it
+adapts; exact for one joint). Phi holds the gravity columns of the arm model's
+regressor and, for two joints, the Coriolis/centripetal column
+[2 x_v1 x_v2 + x_v2^2, -x_v1^2] whose parameter is -m2 l1 l2 sin(theta_2) (eq. 51;
+eq. 57 as printed lacks the x_v2^2 term). The SPR condition is checked when the
+config is loaded, for every inertia matrix the arm can have, and gains that
+break it are refused. For one joint it reads C_v F_v > C_p M.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.controllers.base import Controller, ControllerContext
+from hil.signals import ControlOutput, JointState, Reference
+from hil.table import Table
+
+
+@dataclass(frozen=True)
+class MRACParams:
+    K_p: np.ndarray  # 1/s², the reference model's gains (u is an acceleration)
+    K_I: np.ndarray  # 1/s³
+    K_d: np.ndarray  # 1/s
+    C_p: np.ndarray
+    C_v: np.ndarray
+    F_p: np.ndarray  # N·m/rad
+    F_v: np.ndarray  # N·m·s/rad
+    k_M: float
+    k_N: float
+    m_hat0: np.ndarray  # upper triangle of M_hat, row by row: [m11, m12, ..., m22, ...]
+    n_hat0: np.ndarray
+
+
+def _upper(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(n)
+
+
+def inertia_samples(model, count: int = 73) -> list[np.ndarray]:
+    """H(q) over the arm's configurations (only q2.. matter for a planar chain)."""
+    if model.n == 1:
+        return [model.inertia_matrix(np.zeros(1))]
+    return [model.inertia_matrix(np.r_[0.0, np.full(model.n - 1, a)]) for a in np.linspace(-np.pi, np.pi, count)]
+
+
+def spr_violation(C_p, C_v, F_p, F_v, inertias, omegas=np.logspace(-3, 5, 400)) -> str | None:
+    """Why (C_v s + C_p)(M s^2 + F_v s + F_p)^-1 is not strictly positive real for some M; None if it is."""
+    Cp, Cv, Fp, Fv = (np.diag(x) for x in (C_p, C_v, F_p, F_v))
+    for M in inertias:
+        if M.shape == (1, 1) and not C_v[0] * F_v[0] > C_p[0] * M[0, 0]:
+            return (f"need C_v F_v > C_p M: {C_v[0]:g} x {F_v[0]:g} = {C_v[0] * F_v[0]:g} "
+                    f"is not above {C_p[0]:g} x {M[0, 0]:.4g} (M = {M[0, 0]:.4g} kg·m²)")
+        for w in omegas:
+            G = (Cp + 1j * w * Cv) @ np.linalg.inv(Fp - w * w * M + 1j * w * Fv)
+            herm = 0.5 * (G + G.conj().T)
+            # far above the bandwidth Re G ~ 1/w^2: scale so the test stays meaningful
+            if np.linalg.eigvalsh(herm).min() * max(1.0, w * w) <= 1e-12:
+                return f"Re G(jw) is not positive definite at w = {w:.3g} rad/s for M = {np.round(M, 4).tolist()}"
+    return None
+
+
+class MRAC(Controller):
+    internals = ("x_m", "e", "y", "u", "m_hat", "n_hat")
+
+    @classmethod
+    def parse(cls, t: Table, ctx: ControllerContext) -> MRACParams:
+        n = ctx.n
+        if n > 2:
+            raise t.error("kind", "mrac is implemented for one and two joints (the paper's cases)")
+        pos = dict(min=0.0, strict_min=True)
+        K_p, K_I, K_d = t.per_joint("kp", n, **pos), t.per_joint("ki", n, min=0.0), t.per_joint("kd", n, **pos)
+        C_p, C_v = t.per_joint("cp", n, **pos), t.per_joint("cv", n, **pos)
+        F_p, F_v = t.per_joint("fp", n, **pos), t.per_joint("fv", n, **pos)
+        why = spr_violation(C_p, C_v, F_p, F_v, inertia_samples(ctx.model))
+        if why is not None:
+            raise t.error("cv", f"gains make (C_v s + C_p)(M s^2 + F_v s + F_p)^-1 not strictly positive real: {why}")
+        m_names = [f"m{i + 1}{j + 1}" for i, j in zip(*_upper(n))]
+        n_count = len(cls._phi_columns(ctx.model)) + (1 if n == 2 else 0)
+        return MRACParams(K_p, K_I, K_d, C_p, C_v, F_p, F_v,
+                          t.number("gamma_m", **pos), t.number("gamma_n", **pos),
+                          t.per_joint("m_hat0", len(m_names), 0.0, each=f"entry: {', '.join(m_names)}"),
+                          t.per_joint("n_hat0", n_count, 0.0, each="N parameter") if n_count else np.zeros(0))
+
+    @staticmethod
+    def _phi_columns(model) -> list[int]:
+        """Indices of the model regressor's gravity columns (nonzero somewhere)."""
+        samples = [model.gravity_regressor(np.full(model.n, a)) for a in np.linspace(-3.0, 3.0, 7)]
+        return [c for c in range(samples[0].shape[1]) if any(np.any(G[:, c] != 0.0) for G in samples)]
+
+    def __init__(self, params: MRACParams, ctx: ControllerContext):
+        self.p = params
+        self.dt = ctx.dt_s
+        self.n = ctx.n
+        self.model = ctx.model
+        self.gravity_cols = self._phi_columns(ctx.model)
+        self.iu = _upper(ctx.n)
+        self.m_hat = params.m_hat0.copy()
+        self.n_hat = params.n_hat0.copy()
+        self.z = np.zeros(ctx.n)  # int (r - x_p) dt, including this tick
+        self.x_m = self.v_m = None  # the reference model starts where the plant starts
+
+    def M_hat(self) -> np.ndarray:
+        M = np.zeros((self.n, self.n))
+        M[self.iu] = self.m_hat
+        return M + np.triu(M, 1).T
+
+    def Phi(self, x_p: np.ndarray, x_v: np.ndarray) -> np.ndarray:
+        cols = [self.model.gravity_regressor(x_p)[:, self.gravity_cols]]
+        if self.n == 2:  # eq. 51: N = n12 [2 x_v1 x_v2 + x_v2^2, -x_v1^2]
+            cols.append(np.array([[2.0 * x_v[0] * x_v[1] + x_v[1] ** 2], [-x_v[0] ** 2]]))
+        return np.hstack(cols)
+
+    def update(self, state: JointState, ref: Reference) -> ControlOutput:
+        p, x_p, x_v, dt = self.p, state.q, state.qd, self.dt
+        if self.x_m is None:
+            self.x_m, self.v_m = x_p.copy(), x_v.copy()
+        self.z = self.z + dt * (ref.q_d - x_p)
+        u = self.outer_loop(state, ref)
+        e, e_dot = x_p - self.x_m, x_v - self.v_m
+        y = p.C_p * e + p.C_v * e_dot
+        Phi = self.Phi(x_p, x_v)
+        tau = self.M_hat() @ u + Phi @ self.n_hat - p.F_p * e - p.F_v * e_dot  # eq. 46
+        out = {"x_m": self.x_m, "e": e, "y": y, "u": u, "m_hat": self.m_hat, "n_hat": self.n_hat}
+        # adaptation (eq. 55-57), reference model x_m'' = u (exact for u held over dt), integrator
+        yu = np.outer(y, u)
+        self.m_hat = self.m_hat - dt * p.k_M * (yu + yu.T - np.diag(np.diag(yu)))[self.iu]
+        self.n_hat = self.n_hat - dt * p.k_N * (Phi.T @ y)
+        self.x_m = self.x_m + dt * self.v_m + 0.5 * dt * dt * u
+        self.v_m = self.v_m + dt * u
+        return ControlOutput(tau, out)
+
+    def outer_loop(self, state: JointState, ref: Reference) -> np.ndarray:
+        """u [rad/s²]: I-PD, the integral acts on the error, P and D on the output (eq. 46)."""
+        return self.p.K_I * self.z - self.p.K_p * state.q - self.p.K_d * state.qd
