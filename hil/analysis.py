@@ -8,6 +8,8 @@ import numpy as np
 import orjson
 from mcap.reader import make_reader
 
+from hil.trajectories import TRAJECTORIES
+
 
 class LogError(Exception):
     """The log cannot be read; ``str()`` names the file and the problem."""
@@ -59,14 +61,28 @@ def read_log(path: str | Path, topics=("/joint_state", "/reference", "/command",
     return log
 
 
-def default_tolerance_rad(config: dict) -> float:
-    """2% of the largest set-point step; 0.01 rad for trajectories that are not set-points."""
+SETPOINT_START = {"step": ("initial_rad", "target_rad"), "min_jerk": ("start_rad", "target_rad"),
+                  "line": ("start_m", "target_m")}
+
+
+def default_tolerance(config: dict) -> float:
+    """2% of the largest set-point step; else 0.01 rad (joint space) or 0.002 m (task space)."""
     traj = config.get("trajectory", {})
-    start_key = {"step": "initial_rad", "min_jerk": "start_rad"}.get(traj.get("kind"))
-    if start_key is None:
-        return 0.01
-    step = np.max(np.abs(np.asarray(traj["target_rad"]) - np.asarray(traj[start_key])))
-    return 0.02 * float(step) if step > 0 else 0.01
+    keys = SETPOINT_START.get(traj.get("kind"))
+    fallback = 0.002 if TRAJECTORIES[traj["kind"]].space == "task" else 0.01
+    if keys is None:
+        return fallback
+    step = np.max(np.abs(np.asarray(traj[keys[1]]) - np.asarray(traj[keys[0]])))
+    return 0.02 * float(step) if step > 0 else fallback
+
+
+def _error_metrics(name: str, t: np.ndarray, e: np.ndarray, tol: float, unit: str) -> dict:
+    if e.size == 0:
+        return {"name": name, f"rms_error_{unit}": None, f"max_error_{unit}": None, f"final_error_{unit}": None,
+                "settling_time_s": None}
+    return {"name": name, f"rms_error_{unit}": float(np.sqrt(np.mean(e**2))),
+            f"max_error_{unit}": float(np.max(np.abs(e))), f"final_error_{unit}": float(e[-1]),
+            "settling_time_s": settling_time(t, e, tol)}
 
 
 def settling_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None:
@@ -110,24 +126,23 @@ def analyze(path: str | Path, window: str | None = None, tol_rad: float | None =
         raise LogError(f"{log.path}: the log holds no ticks")
     t = js["t_s"]
     sel = (t >= lo) & (t <= hi)
-    tol = default_tolerance_rad(log.config) if tol_rad is None else tol_rad
-    err = js["position_rad"][sel] - ref["position_rad"][sel]
+    tol = default_tolerance(log.config) if tol_rad is None else tol_rad
     tau = cmd["torque_nm"][sel]
     ts = t[sel]
-    joints = []
+    ctrl = log.topics["/controller"]
+    task_space = "position_m" in ref
+    joints, task_axes = [], None
+    if task_space:  # the error is the end effector's, q~ is not defined
+        err = ctrl["x_m"][sel] - ref["position_m"][sel]
+        task_axes = [_error_metrics(axis, ts, err[:, i], tol, "m") for i, axis in enumerate("xyz"[:err.shape[1]])]
+    else:
+        err = js["position_rad"][sel] - ref["position_rad"][sel]
     for i, name in enumerate(log.joints):
-        e = err[:, i] if ts.size else np.zeros(0)
-        joints.append({
-            "name": name,
-            "rms_error_rad": float(np.sqrt(np.mean(e**2))) if e.size else None,
-            "max_error_rad": float(np.max(np.abs(e))) if e.size else None,
-            "final_error_rad": float(e[-1]) if e.size else None,
-            "settling_time_s": settling_time(ts, e, tol),
-            "rms_torque_nm": float(np.sqrt(np.mean(tau[:, i] ** 2))) if e.size else None,
-        })
+        entry = _error_metrics(name, ts, np.zeros(0) if task_space else err[:, i], tol, "rad")
+        entry["rms_torque_nm"] = float(np.sqrt(np.mean(tau[:, i] ** 2))) if ts.size else None
+        joints.append(entry)
     tsel = (tim["t_s"] >= lo) & (tim["t_s"] <= hi)
     rate = float(log.config["loop"]["rate_hz"])
-    ctrl = log.topics["/controller"]
     lyapunov = None
     if "V" in ctrl:  # the Lyapunov monitor: on a matched model V must not increase
         V, tv = ctrl["V"][sel], ts
@@ -143,8 +158,10 @@ def analyze(path: str | Path, window: str | None = None, tol_rad: float | None =
         "duration_s": int(tsel.sum()) / rate,
         "clock": log.config["loop"]["clock"],
         "controller": log.config["controller"]["kind"],
-        "tolerance_rad": tol,
+        "tolerance": tol,
+        "tolerance_unit": "m" if task_space else "rad",
         "joints": joints,
+        "task_axes": task_axes,
         "timing": {
             "lateness_us": _pct(tim["lateness_us"][tsel]),
             "compute_us": _pct(tim["compute_us"][tsel]),

@@ -20,14 +20,18 @@ def _fmt(x, spec: str) -> str:
 
 
 def format_summary(m: dict) -> str:
+    unit = m["tolerance_unit"]
     lines = [f"{m['ticks']} ticks, {m['duration_s']:.3f} s at {m['rate_hz']:g} Hz ({m['clock']}), "
-             f"controller {m['controller']}, tolerance {m['tolerance_rad']:.4g} rad",
-             f"{'joint':<12}{'rms err':>10}{'max err':>10}{'final err':>11}{'settle':>9}{'rms tau':>10}",
-             f"{'':<12}{'[rad]':>10}{'[rad]':>10}{'[rad]':>11}{'[s]':>9}{'[N·m]':>10}"]
-    for j in m["joints"]:
-        lines.append(f"{j['name']:<12}{_fmt(j['rms_error_rad'], '10.5f')}{_fmt(j['max_error_rad'], '10.5f')}"
-                     f"{_fmt(j['final_error_rad'], '11.5f')}{_fmt(j['settling_time_s'], '9.3f')}"
-                     f"{_fmt(j['rms_torque_nm'], '10.4f')}")
+             f"controller {m['controller']}, tolerance {m['tolerance']:.4g} {unit}"]
+    rows = m["task_axes"] or m["joints"]
+    lines += [f"{'axis' if m['task_axes'] else 'joint':<12}{'rms err':>10}{'max err':>10}{'final err':>11}"
+              f"{'settle':>9}",
+              f"{'':<12}{f'[{unit}]':>10}{f'[{unit}]':>10}{f'[{unit}]':>11}{'[s]':>9}"]
+    for r in rows:
+        lines.append(f"{r['name']:<12}{_fmt(r[f'rms_error_{unit}'], '10.5f')}{_fmt(r[f'max_error_{unit}'], '10.5f')}"
+                     f"{_fmt(r[f'final_error_{unit}'], '11.5f')}{_fmt(r['settling_time_s'], '9.3f')}")
+    lines.append("rms torque [N·m]  " + "  ".join(f"{j['name']} {_fmt(j['rms_torque_nm'], '.4f')}"
+                                                  for j in m["joints"]))
     t = m["timing"]
     la, co = t["lateness_us"], t["compute_us"]
     lines.append(f"timing [us]  lateness p50 {_fmt(la['p50'], '.1f')}  p99 {_fmt(la['p99'], '.1f')}  "

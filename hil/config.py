@@ -194,7 +194,13 @@ def parse_config(raw: dict, source: Path) -> Config:
     ct.done()
     tt = root.table("trajectory", required=True)
     tkind = tt.string("kind", choices=TRAJECTORIES)
-    trajectory = TRAJECTORIES[tkind].parse(tt, n)
+    space = TRAJECTORIES[tkind].space
+    if space != CONTROLLERS[kind].space:
+        raise tt.error("kind", f"{tkind!r} is a {space}-space trajectory but controller {kind!r} "
+                               f"tracks a {CONTROLLERS[kind].space}-space reference")
+    if space == "task" and not ctx.model.task_dims:
+        raise tt.error("kind", f"{tkind!r} needs task-space kinematics, which model {plant.model!r} does not have")
+    trajectory = TRAJECTORIES[tkind].parse(tt, n if space == "joint" else ctx.model.task_dims)
     tt.done()
     log = _log(root.table("log") or Table({}, "log", str(source)), source)
     root.done()

@@ -3,7 +3,8 @@
 Channels, one message per tick unless noted (arrays are in joint order)::
 
     /joint_state  position_rad, velocity_rad_s, torque_nm, age_ticks
-    /reference    position_rad, velocity_rad_s, acceleration_rad_s2
+    /reference    position_rad, velocity_rad_s, acceleration_rad_s2 (joint space) or
+                  position_m, velocity_m_s, acceleration_m_s2 (task space)
     /command      requested_nm, torque_nm, clamped
     /controller   the controller's internals (names depend on the law)
     /timing       tick, scheduled_s, start_s, lateness_us, read_us, control_us,
@@ -46,7 +47,8 @@ def _schema(title: str, props: dict) -> bytes:
 
 class McapLog:
     def __init__(self, path: Path, config: dict, joint_names: list[str], controller_internals: tuple[str, ...],
-                 flush_interval_s: float = 0.5, threaded: bool = False, max_backlog: int = 20000):
+                 flush_interval_s: float = 0.5, threaded: bool = False, max_backlog: int = 20000,
+                 reference_space: str = "joint"):
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self._file = open(path, "wb")
@@ -56,11 +58,13 @@ class McapLog:
         self.flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
         self.internals = controller_internals
+        self._ref_keys = (("position_rad", "velocity_rad_s", "acceleration_rad_s2") if reference_space == "joint"
+                          else ("position_m", "velocity_m_s", "acceleration_m_s2"))
         specs = {
             "/joint_state": ("hil.JointState", {"position_rad": _NUMS, "velocity_rad_s": _NUMS,
                                                 "torque_nm": _NUMS, "age_ticks": _NUMS}),
-            "/reference": ("hil.Reference", {"position_rad": _NUMS, "velocity_rad_s": _NUMS,
-                                             "acceleration_rad_s2": _NUMS}),
+            "/reference": ("hil.Reference" if reference_space == "joint" else "hil.TaskReference",
+                           {k: _NUMS for k in self._ref_keys}),
             "/command": ("hil.Command", {"requested_nm": _NUMS, "torque_nm": _NUMS, "clamped": _BOOLS}),
             "/controller": ("hil.ControllerInternals", {name: _SIGNAL for name in controller_internals}),
             "/timing": ("hil.Timing", {k: _NUM for k in ("tick", "scheduled_s", "start_s", "lateness_us", "read_us",
@@ -121,8 +125,8 @@ class McapLog:
                 _, t_s, k, state, ref, requested, cmd, internals, timing = item
                 self._add("/joint_state", t_s, {"t_s": t_s, "position_rad": state.q, "velocity_rad_s": state.qd,
                                                 "torque_nm": state.tau_meas, "age_ticks": state.age_ticks})
-                self._add("/reference", t_s, {"t_s": t_s, "position_rad": ref.q_d, "velocity_rad_s": ref.qd_d,
-                                              "acceleration_rad_s2": ref.qdd_d})
+                p, v, a = self._ref_keys
+                self._add("/reference", t_s, {"t_s": t_s, p: ref.q_d, v: ref.qd_d, a: ref.qdd_d})
                 self._add("/command", t_s, {"t_s": t_s, "requested_nm": requested, "torque_nm": cmd.tau_nm,
                                             "clamped": cmd.clamped})
                 self._add("/controller", t_s, {"t_s": t_s, **{n: internals[n] for n in self.internals}})

@@ -96,7 +96,7 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
         clock = LockstepClock(period, plant.step_to) if lockstep else RealtimeClock(period)
         controller = CONTROLLERS[cfg.controller_kind](cfg.controller_params, cfg.controller_context)
         log = McapLog(log_path, cfg.resolved, cfg.joint_names, controller.internals,
-                      cfg.log.flush_interval_s, threaded=not lockstep)
+                      cfg.log.flush_interval_s, threaded=not lockstep, reference_space=cfg.trajectory.space)
         stack.callback(log.close)
         if plant is not None:
             plant.on_event = log.event

@@ -21,7 +21,8 @@ class JointState:
 
 @dataclass(frozen=True, slots=True)
 class Reference:
-    """Desired position [rad], velocity [rad/s] and acceleration [rad/s²]."""
+    """Desired position, velocity and acceleration: per joint [rad, rad/s, rad/s²] for a
+    joint-space trajectory, per Cartesian axis [m, m/s, m/s²] for a task-space one."""
 
     q_d: np.ndarray
     qd_d: np.ndarray
@@ -30,7 +31,9 @@ class Reference:
 
 @dataclass(slots=True)
 class ControlOutput:
-    """Joint torques [N·m] before the safety layer, and the controller's logged internals."""
+    """Joint torques [N·m] before the safety layer, the controller's logged internals, and
+    events it raises this tick as (kind, message), e.g. a singular configuration."""
 
     tau: np.ndarray
     internals: dict[str, np.ndarray] = field(default_factory=dict)
+    events: list[tuple[str, str]] = field(default_factory=list)

@@ -1,9 +1,13 @@
-"""Joint-space references q_d(t), q_d'(t), q_d''(t), per joint, discovered from a registry.
+"""References and their first two derivatives, discovered from a registry.
 
-Kinds: ``step`` (set-point), ``one_minus_cos`` (q_d = offset + A (1 - cos 2 pi f t),
-which starts at rest at the offset), ``sine`` and ``min_jerk`` (point to point,
-zero velocity and acceleration at both ends). Every parameter takes one number
-per joint or one number for all joints.
+Joint space (q_d [rad] per joint): ``step`` (set-point), ``one_minus_cos``
+(q_d = offset + A (1 - cos 2 pi f t), which starts at rest at the offset),
+``sine`` and ``min_jerk`` (point to point, zero velocity and acceleration at both
+ends). Every parameter takes one number per joint or one number for all joints.
+
+Task space (x_d [m] of the end effector in the arm's plane): ``point``, ``line``
+(minimum-jerk along a straight segment) and ``circle``. The :class:`Reference`
+of a task-space trajectory holds x_d, x_d', x_d''.
 """
 from __future__ import annotations
 
@@ -17,10 +21,13 @@ from hil.table import Table
 
 
 class Trajectory(ABC):
+    #: "joint" (q_d per joint, rad) or "task" (x_d per Cartesian axis, m)
+    space = "joint"
+
     @classmethod
     @abstractmethod
     def parse(cls, t: Table, n: int) -> Trajectory:
-        """Validate the keys of ``[trajectory]`` and build the trajectory."""
+        """Validate the keys of ``[trajectory]`` and build the trajectory (``n`` joints or task axes)."""
 
     @abstractmethod
     def sample(self, t_s: float) -> Reference:
@@ -101,8 +108,58 @@ class MinJerk(Trajectory):
         return float(np.max(np.abs(self.delta)))
 
 
+class Point(Trajectory):
+    space = "task"
+
+    def __init__(self, target_m: np.ndarray):
+        self.target = target_m
+        self._zero = np.zeros_like(target_m)
+
+    @classmethod
+    def parse(cls, t: Table, n: int) -> Point:
+        return cls(t.per_joint("target_m", n, each="task axis"))
+
+    def sample(self, t_s: float) -> Reference:
+        return Reference(self.target, self._zero, self._zero)
+
+
+class Line(MinJerk):
+    """Minimum-jerk motion along the segment start_m -> target_m."""
+
+    space = "task"
+
+    @classmethod
+    def parse(cls, t: Table, n: int) -> Line:
+        return cls(t.per_joint("start_m", n, each="task axis"), t.per_joint("target_m", n, each="task axis"),
+                   t.number("duration_s", min=0.0, strict_min=True), t.number("at_s", 0.0, min=0.0))
+
+
+class Circle(Trajectory):
+    """x_d = center + radius [cos(w t + phase), sin(w t + phase)], w = 2 pi frequency."""
+
+    space = "task"
+
+    def __init__(self, center_m: np.ndarray, radius_m: float, frequency_hz: float, phase_rad: float):
+        self.center, self.r, self.w, self.phase = center_m, radius_m, 2.0 * math.pi * frequency_hz, phase_rad
+
+    @classmethod
+    def parse(cls, t: Table, n: int) -> Circle:
+        if n != 2:
+            raise t.error("kind", f"a circle needs a planar task space, this arm has {n} task axes")
+        return cls(t.per_joint("center_m", 2, each="task axis"), t.number("radius_m", min=0.0, strict_min=True),
+                   t.number("frequency_hz", min=0.0), t.number("phase_rad", 0.0))
+
+    def sample(self, t_s: float) -> Reference:
+        a = self.w * t_s + self.phase
+        c, s = math.cos(a), math.sin(a)
+        r, w = self.r, self.w
+        return Reference(self.center + r * np.array([c, s]), r * w * np.array([-s, c]),
+                         -r * w * w * np.array([c, s]))
+
+
 TRAJECTORIES: dict[str, type[Trajectory]] = {
     "step": Step, "one_minus_cos": OneMinusCos, "sine": Sine, "min_jerk": MinJerk,
+    "point": Point, "line": Line, "circle": Circle,
 }
 
 

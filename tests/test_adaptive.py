@@ -40,11 +40,11 @@ def _closed_loop_V(model, controller_keys, dt, T, traj):
     return np.array(V)
 
 
-def _assert_non_increasing_to_integration_tolerance(run_at):
+def _assert_non_increasing_to_integration_tolerance(run_at, converged=0.5):
     """V may rise within a tick only by discretisation (ZOH torque, Euler adaptation): any
     rise must be second order in dt, i.e. shrink about 4x when dt halves."""
     V1, V2 = run_at(2e-4), run_at(1e-4)
-    assert V1[-1] < 0.5 * V1[0]  # it converges, so there is something to check
+    assert V1[-1] < converged * V1[0]  # it converges, so there is something to check
     rise1, rise2 = np.diff(V1).max(), np.diff(V2).max()
     if rise1 > 0:
         assert rise2 < rise1 / 3.0, (rise1, rise2)
@@ -189,3 +189,61 @@ def test_paper_figure_11_pid_cannot_hold_this_plant(tmp_path):
     assert 5.0 - link.mass * 9.81 * link.com * math.sin(1.0) < 0
     m = analyze(run(cfg, tmp_path / "pid.mcap").log_path)
     assert m["joints"][0]["settling_time_s"] is None and m["joints"][0]["max_error_rad"] > 1.0
+
+
+# -- operational space ----------------------------------------------------------------------
+
+def test_operational_space_tracks_a_circle(tmp_path):
+    res = run(load_config(CONFIGS / "two_link_operational_space.toml", ["loop.duration_s=8"]), tmp_path / "os.mcap")
+    m = analyze(res.log_path, window="3:8")
+    assert m["tolerance_unit"] == "m" and [a["name"] for a in m["task_axes"]] == ["x", "y"]
+    for axis in m["task_axes"]:
+        assert axis["max_error_m"] < 0.005  # within 5 mm on a 16 cm circle once adapted
+    assert all(j["rms_error_rad"] is None for j in m["joints"])
+    log = read_log(res.log_path)
+    x = log.topics["/controller"]["x_m"]
+    assert np.ptp(x[:, 0]) > 0.15 and np.ptp(x[:, 1]) > 0.15  # it really drew the circle
+
+
+def test_operational_space_holds_at_a_singularity_without_nan(tmp_path):
+    """A line out past the arm's reach stretches it straight: the law must hold, not divide by det J = 0."""
+    over = ["loop.duration_s=4",
+            "trajectory={kind='line', start_m=[0.28, -0.30], target_m=[0.45, -0.40], duration_s=1.5}",
+            "controller.a_hat0=[0.1177, 0.0157, 0.0287, -0.0025, 3.826, 0.0, 0.938, -0.0821]"]
+    res = run(load_config(CONFIGS / "two_link_operational_space.toml", over), tmp_path / "sing.mcap")
+    m = analyze(res.log_path)
+    kinds = [e["kind"] for e in m["events"]]
+    assert "singularity" in kinds
+    log = read_log(res.log_path)
+    c, cmd = log.topics["/controller"], log.topics["/command"]
+    assert np.all(np.isfinite(cmd["requested_nm"])) and np.all(np.isfinite(c["V"]))
+    hold = c["holding"] > 0
+    assert hold.any()
+    first = np.argmax(hold)
+    assert abs(c["det_J"][first]) < 0.05 * 0.30 * 0.25 + 1e-12
+    # holding: the arm stays where the hold began instead of being driven further
+    q = log.topics["/joint_state"]["position_rad"]
+    assert hold[first:].all()  # the target stays out of reach: the hold is never left
+    assert np.max(np.abs(q[-500:] - q[first])) < 0.05
+
+
+def test_operational_space_V_is_non_increasing_on_a_matched_model(links):
+    from hil.controllers.operational_space import OperationalSpace
+    from hil.trajectories import Circle
+    arm = TwoLink(links, 9.81)
+    traj = Circle(np.array([0.20, -0.30]), 0.08, 0.25, 0.0)
+    ctx = ControllerContext(2, 1e-4, np.full(2, np.inf), arm)
+    keys = {"lambda": 5.0, "kd": 20.0, "gamma": [0.05] * 4 + [5.0] * 4}
+
+    def V_at(dt):
+        ctx = ControllerContext(2, dt, np.full(2, np.inf), arm)
+        ctrl = OperationalSpace(OperationalSpace.parse(Table(dict(keys), "controller", "t"), ctx), ctx)
+        q, qd, V = np.array([-1.40, 1.40]), np.zeros(2), []
+        for k in range(int(2.0 / dt)):
+            out = ctrl.update(JointState(q, qd, np.zeros(2), np.zeros(2)), traj.sample(k * dt))
+            assert not out.events
+            V.append(out.internals["V"])
+            q, qd = _rk4(arm, q, qd, out.tau, dt)
+        return np.array(V)
+
+    _assert_non_increasing_to_integration_tolerance(V_at, converged=0.95)

@@ -25,7 +25,7 @@ SETPOINT = "trajectory={kind='step', target_rad=[-0.6, 0.9], initial_rad=[-1.570
 def test_pd_with_gravity_compensation_settles_on_a_set_point(tmp_path):
     res = _run(tmp_path, overrides=[SETPOINT, "loop.duration_s=4"])
     m = analyze(res.log_path)
-    assert m["tolerance_rad"] == pytest.approx(0.02 * 0.9708)  # 2% of the largest step (the shoulder's)
+    assert m["tolerance"] == pytest.approx(0.02 * 0.9708) and m["tolerance_unit"] == "rad"  # 2% of the largest step (the shoulder's)
     cfg = load_config(CONFIGS / "two_link_sim.toml")
     kp = np.array([60.0, 30.0])
     # With g(q) compensated only Coulomb friction (and the 12-bit torque quantum) can hold

@@ -6,12 +6,14 @@ A user adds a law by subclassing :class:`Controller` and calling
 from hil.controllers.base import Controller, ControllerContext
 from hil.controllers.pd import PD
 from hil.controllers.mrac import MRAC
+from hil.controllers.operational_space import OperationalSpace
 from hil.controllers.pid import PID
 from hil.controllers.pid_mrac import PIDMRAC
 from hil.controllers.slotine_li import SlotineLi
 
 CONTROLLERS: dict[str, type[Controller]] = {
     "pd": PD, "pid": PID, "slotine_li": SlotineLi, "mrac": MRAC, "pid_mrac": PIDMRAC,
+    "operational_space": OperationalSpace,
 }
 
 

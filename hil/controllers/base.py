@@ -24,8 +24,10 @@ class ControllerContext:
 
 
 class Controller(ABC):
-    #: names of the per-joint internals update() returns (logged on /controller)
+    #: names of the internals update() returns (logged on /controller; numbers or arrays)
     internals: tuple[str, ...] = ()
+    #: the space of the reference it tracks: "joint" or "task" (must match the trajectory's)
+    space = "joint"
 
     @classmethod
     @abstractmethod

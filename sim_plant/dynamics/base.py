@@ -49,6 +49,8 @@ class ArmModel(ABC):
     """
 
     n: int
+    #: Cartesian axes of the end effector (0: the model has no task-space kinematics)
+    task_dims: int = 0
 
     def __init__(self, links: list[Link], gravity_m_s2: float, coulomb_velocity_rad_s: float = 0.01):
         if len(links) != self.n:
@@ -98,6 +100,18 @@ class ArmModel(ABC):
         """G(q), n x len(a), with g(q) = G(q) a (the gravity columns of :meth:`regressor`)."""
         zero = np.zeros(self.n)
         return self.regressor(q, zero, zero, zero)
+
+    def tip_position(self, q: np.ndarray) -> np.ndarray:
+        """End-effector position x [m] (models with task_dims > 0)."""
+        raise NotImplementedError(f"{type(self).__name__} has no task-space kinematics")
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """J(q) with x' = J q'."""
+        raise NotImplementedError(f"{type(self).__name__} has no task-space kinematics")
+
+    def jacobian_dot(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """dJ/dt at (q, q')."""
+        raise NotImplementedError(f"{type(self).__name__} has no task-space kinematics")
 
     def friction_torque(self, qd: np.ndarray) -> np.ndarray:
         """D q' + F_c tanh(q' / v): viscous plus smoothed Coulomb friction."""

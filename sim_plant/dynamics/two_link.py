@@ -21,6 +21,7 @@ from sim_plant.dynamics.base import ArmModel, Link
 
 class TwoLink(ArmModel):
     n = 2
+    task_dims = 2
 
     def __init__(self, links: list[Link], gravity_m_s2: float, coulomb_velocity_rad_s: float = 0.01):
         super().__init__(links, gravity_m_s2, coulomb_velocity_rad_s)
