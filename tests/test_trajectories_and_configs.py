@@ -15,6 +15,9 @@ PARAMS = {
     "one_minus_cos": {"offset_rad": [0.1, -0.2], "amplitude_rad": [0.5, 0.3], "frequency_hz": [0.5, 1.5]},
     "sine": {"offset_rad": 0.0, "amplitude_rad": [0.5, 0.3], "frequency_hz": 2.0, "phase_rad": [0.0, 1.0]},
     "min_jerk": {"start_rad": [0.0, 1.0], "target_rad": [1.0, -0.5], "duration_s": 1.2, "at_s": 0.2},
+    "point": {"target_m": [0.3, -0.2]},
+    "line": {"start_m": [0.3, -0.2], "target_m": [0.1, -0.4], "duration_s": 1.0, "at_s": 0.5},
+    "circle": {"center_m": [0.2, -0.3], "radius_m": 0.08, "frequency_hz": 0.7, "phase_rad": 0.3},
 }
 
 
@@ -28,6 +31,14 @@ def test_velocity_and_acceleration_are_the_derivatives(kind):
         r, rp, rm = tr.sample(t), tr.sample(t + h), tr.sample(t - h)
         assert np.allclose((rp.q_d - rm.q_d) / (2 * h), r.qd_d, atol=1e-5)
         assert np.allclose((rp.qd_d - rm.qd_d) / (2 * h), r.qdd_d, atol=1e-3)
+
+
+def test_circle_radius_and_speed():
+    c = TRAJECTORIES["circle"].parse(Table(dict(PARAMS["circle"]), "", "t"), 2)
+    for t in np.linspace(0, 3, 11):
+        r = c.sample(t)
+        assert np.linalg.norm(r.q_d - [0.2, -0.3]) == pytest.approx(0.08)
+        assert np.linalg.norm(r.qd_d) == pytest.approx(0.08 * 2 * np.pi * 0.7)
 
 
 def test_trajectory_end_points():
@@ -48,7 +59,7 @@ def test_every_shipped_config_runs_and_tracks(name, tmp_path):
     res = run(cfg, tmp_path / "run.mcap")
     m = analyze(res.log_path)
     assert m["ticks"] == cfg.loop.ticks
-    for j in m["joints"]:
+    for j in m["task_axes"] or m["joints"]:
         assert j["settling_time_s"] is not None, (name, j)
 
 
