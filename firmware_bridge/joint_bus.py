@@ -14,11 +14,15 @@ from firmware_bridge.protocols.base import Feedback, MotorDriver
 
 
 class JointBus:
-    def __init__(self, bus: can.BusABC, drivers: Sequence[MotorDriver]):
+    """Motor drivers and sensor nodes (anything with ``reply_ids`` and ``parse``) on one bus."""
+
+    def __init__(self, bus: can.BusABC, drivers: Sequence[MotorDriver], sensors: Sequence = ()):
         self.bus = bus
         self.drivers = list(drivers)
+        self.sensors = list(sensors)
+        self._devices = [*self.drivers, *self.sensors]
         self._routes: dict[int, list[int]] = {}
-        for i, d in enumerate(self.drivers):
+        for i, d in enumerate(self._devices):
             for rid in d.reply_ids:
                 self._routes.setdefault(rid, []).append(i)
         #: frames that no driver on this bus accepted (unknown ID or malformed)
@@ -39,14 +43,20 @@ class JointBus:
         for d, tau in zip(self.drivers, torques_nm):
             self.bus.send(d.command(float(tau)))
 
-    def poll(self) -> list[Feedback | None]:
-        """The newest reply of each driver that arrived since the last poll (else None)."""
-        latest: list[Feedback | None] = [None] * len(self.drivers)
+    def request_sensors(self) -> None:
+        """Ask every sensor for one reading."""
+        for s in self.sensors:
+            self.bus.send(s.request())
+
+    def poll(self) -> list:
+        """The newest reply of each driver, then of each sensor, that arrived since
+        the last poll (``None`` where nothing did)."""
+        latest: list = [None] * len(self._devices)
         while (msg := self.bus.recv(0.0)) is not None:
             for i in self._routes.get(msg.arbitration_id, ()):
-                fb = self.drivers[i].parse(msg)
-                if fb is not None:
-                    latest[i] = fb
+                reply = self._devices[i].parse(msg)
+                if reply is not None:
+                    latest[i] = reply
                     break
             else:
                 self.unexpected_frames += 1

@@ -8,6 +8,7 @@ import numpy as np
 import orjson
 from mcap.reader import make_reader
 
+from hil.log import REFERENCE_KEYS
 from hil.trajectories import TRAJECTORIES
 
 
@@ -63,13 +64,27 @@ def read_log(path: str | Path, topics=("/joint_state", "/reference", "/command",
 
 SETPOINT_START = {"step": ("initial_rad", "target_rad"), "min_jerk": ("start_rad", "target_rad"),
                   "line": ("start_m", "target_m")}
+#: the controller internal holding what a non-joint reference is compared with, and its axes
+TRACKED = {"task": ("x_m", (("x", "m"), ("y", "m"), ("z", "m"))), "force": ("f_n", (("f_n", "n"),)),
+           "hybrid": ("tracked", (("s", "m"), ("f_n", "n")))}
 
 
-def default_tolerance(config: dict) -> float:
-    """2% of the largest set-point step; else 0.01 rad (joint space) or 0.002 m (task space)."""
+def _force_tolerance(traj: dict, prefix: str = "") -> float:
+    level = max(abs(traj.get(f"{prefix}target_n", 0.0)), abs(traj.get(f"{prefix}initial_n", 0.0)))
+    return 0.02 * level if level > 0 else 0.1
+
+
+def default_tolerance(config: dict) -> float | list[float]:
+    """2% of the largest set-point step; else 0.01 rad (joint space) or 0.002 m (task space);
+    forces: 2% of the target force. Hybrid runs get one tolerance per axis [m, N]."""
     traj = config.get("trajectory", {})
+    space = TRAJECTORIES[traj["kind"]].space
+    if space == "force":
+        return _force_tolerance(traj)
+    if space == "hybrid":
+        return [0.002, _force_tolerance(traj, "force_")]
     keys = SETPOINT_START.get(traj.get("kind"))
-    fallback = 0.002 if TRAJECTORIES[traj["kind"]].space == "task" else 0.01
+    fallback = 0.002 if space == "task" else 0.01
     if keys is None:
         return fallback
     step = np.max(np.abs(np.asarray(traj[keys[1]]) - np.asarray(traj[keys[0]])))
@@ -130,15 +145,19 @@ def analyze(path: str | Path, window: str | None = None, tol_rad: float | None =
     tau = cmd["torque_nm"][sel]
     ts = t[sel]
     ctrl = log.topics["/controller"]
-    task_space = "position_m" in ref
+    space = next(sp for sp, keys in REFERENCE_KEYS.items() if keys[0] in ref)
     joints, task_axes = [], None
-    if task_space:  # the error is the end effector's, q~ is not defined
-        err = ctrl["x_m"][sel] - ref["position_m"][sel]
-        task_axes = [_error_metrics(axis, ts, err[:, i], tol, "m") for i, axis in enumerate("xyz"[:err.shape[1]])]
-    else:
+    if space == "joint":
         err = js["position_rad"][sel] - ref["position_rad"][sel]
+    else:  # compare what the controller tracks with the reference; q~ is not defined
+        tracked, axes = TRACKED[space]
+        err = ctrl[tracked][sel] - ref[REFERENCE_KEYS[space][0]][sel]
+        tols = tol if isinstance(tol, list) else [tol] * err.shape[1]
+        task_axes = [_error_metrics(name, ts, err[:, i], tols[i], unit) | {"tolerance": tols[i]}
+                     for i, (name, unit) in enumerate(axes[:err.shape[1]])]
     for i, name in enumerate(log.joints):
-        entry = _error_metrics(name, ts, np.zeros(0) if task_space else err[:, i], tol, "rad")
+        entry = _error_metrics(name, ts, err[:, i] if space == "joint" else np.zeros(0),
+                               tol if space == "joint" else 0.0, "rad")
         entry["rms_torque_nm"] = float(np.sqrt(np.mean(tau[:, i] ** 2))) if ts.size else None
         joints.append(entry)
     tsel = (tim["t_s"] >= lo) & (tim["t_s"] <= hi)
@@ -158,8 +177,9 @@ def analyze(path: str | Path, window: str | None = None, tol_rad: float | None =
         "duration_s": int(tsel.sum()) / rate,
         "clock": log.config["loop"]["clock"],
         "controller": log.config["controller"]["kind"],
+        "space": space,
         "tolerance": tol,
-        "tolerance_unit": "m" if task_space else "rad",
+        "tolerance_unit": {"joint": "rad", "task": "m", "force": "N", "hybrid": "m, N"}[space],
         "joints": joints,
         "task_axes": task_axes,
         "timing": {

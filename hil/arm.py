@@ -26,14 +26,19 @@ class ArmIO:
         self.q, self.qd, self.tau = np.zeros(n), np.zeros(n), np.zeros(n)
         self.age = np.zeros(n, dtype=np.int64)
         self.answered = np.zeros(n, dtype=bool)
+        self.force = np.zeros(3 * len(joint_bus.sensors))
 
     def _take(self, replies) -> None:
         self.age += 1
-        for i, fb in enumerate(replies):
+        n = len(self.names)
+        for i, fb in enumerate(replies[:n]):
             if fb is not None:
                 self.q[i], self.qd[i], self.tau[i] = fb.position_rad, fb.velocity_rad_s, fb.torque_nm
                 self.age[i] = 0
                 self.answered[i] = True
+        for j, reading in enumerate(replies[n:]):
+            if reading is not None:
+                self.force[3 * j:3 * j + 3] = reading.force_n
 
     def enable(self, clock: Clock, timeout_s: float = 0.5) -> None:
         """Put every driver in torque mode and wait until each has answered.
@@ -42,6 +47,7 @@ class ArmIO:
         has been commanded.
         """
         self.bus.enable()
+        self.bus.request_sensors()
         waited = 0.0
         while True:
             clock.settle(0.002)
@@ -56,10 +62,12 @@ class ArmIO:
 
     def read(self) -> JointState:
         self._take(self.bus.poll())
-        return JointState(self.q.copy(), self.qd.copy(), self.tau.copy(), self.age.copy())
+        return JointState(self.q.copy(), self.qd.copy(), self.tau.copy(), self.age.copy(), self.force.copy())
 
     def write(self, tau_nm: np.ndarray) -> None:
+        """Send the torques, then ask the sensors for the next tick's readings."""
         self.bus.command(tau_nm)
+        self.bus.request_sensors()
 
     def stop(self) -> None:
         """Zero torque, then out of motor mode, on every driver."""

@@ -26,6 +26,7 @@ from hil.controllers import CONTROLLERS, ControllerContext
 from hil.table import ConfigError, Table
 from hil.trajectories import TRAJECTORIES, Trajectory
 from sim_plant.dynamics import MODELS, Link
+from sim_plant.environment import Wall
 from sim_plant.server import Payload
 
 CLOCKS = ("lockstep", "realtime")
@@ -59,6 +60,7 @@ class PlantConfig:
     max_step_s: float
     feedback_delay_s: float
     coulomb_velocity_rad_s: float
+    walls: list[Wall]
 
     def build_model(self):
         return MODELS[self.model](self.links, self.gravity, self.coulomb_velocity_rad_s)
@@ -83,6 +85,15 @@ class JointConfig:
 
 
 @dataclass(frozen=True)
+class SensorConfig:
+    name: str
+    kind: str  # "force"
+    can_id: int
+    reply_id: int
+    counts_per_n: float
+
+
+@dataclass(frozen=True)
 class LogConfig:
     path: Path | None  # None: runs/<config stem>-<start time>.mcap, never overwriting
     flush_interval_s: float  # at most this much of the log is lost if the process is killed
@@ -95,6 +106,7 @@ class Config:
     plant: PlantConfig
     bus: BusConfig
     joints: list[JointConfig]
+    sensors: list[SensorConfig]
     controller_kind: str
     controller_params: Any
     controller_context: ControllerContext
@@ -181,6 +193,14 @@ def parse_config(raw: dict, source: Path) -> Config:
         if ids.index(cid) != i:
             raise joint_tables[i].error("can_id", f"duplicate CAN ID {cid:#x} (joint {names[ids.index(cid)]!r} has it)")
     n = len(joints)
+    sensor_tables = root.tables("sensors")
+    sensors = [_sensor(t) for t in sensor_tables]
+    taken = {j.can_id: f"joint {j.name!r}" for j in joints} | {j.master_id: "the joints' replies" for j in joints}
+    for st, s in zip(sensor_tables, sensors):
+        for key, cid in (("can_id", s.can_id), ("reply_id", s.reply_id)):
+            if cid in taken:
+                raise st.error(key, f"CAN ID {cid:#x} is already used by {taken[cid]}")
+            taken[cid] = f"sensor {s.name!r}"
     plant = _plant(root.table("plant", required=True), n)
     bus = _bus(root.table("bus") or Table({}, "bus", str(source)))
     if plant.simulated and bus.interface != "virtual":
@@ -189,7 +209,8 @@ def parse_config(raw: dict, source: Path) -> Config:
     ct = root.table("controller", required=True)
     kind = ct.string("kind", choices=CONTROLLERS)
     torque_limits = np.array([j.torque_limit_nm for j in joints])
-    ctx = ControllerContext(n, loop.period_s, torque_limits, plant.build_model())
+    ctx = ControllerContext(n, loop.period_s, torque_limits, plant.build_model(),
+                            force_sensors=sum(s.kind == "force" for s in sensors))
     params = CONTROLLERS[kind].parse(ct, ctx)
     ct.done()
     tt = root.table("trajectory", required=True)
@@ -204,7 +225,7 @@ def parse_config(raw: dict, source: Path) -> Config:
     tt.done()
     log = _log(root.table("log") or Table({}, "log", str(source)), source)
     root.done()
-    return Config(source, loop, plant, bus, joints, kind, params, ctx, trajectory, log, root.resolved)
+    return Config(source, loop, plant, bus, joints, sensors, kind, params, ctx, trajectory, log, root.resolved)
 
 
 def _loop(t: Table) -> LoopConfig:
@@ -244,10 +265,21 @@ def _plant(t: Table, n: int) -> PlantConfig:
         payload = Payload(pt.number("mass", min=0.0, strict_min=True), pt.number("at_s", 0.0, min=0.0))
         pt.done()
     max_step = t.number("max_step_s", 5e-4, min=1e-6, max=0.01)
+    walls = []
+    for wt in t.tables("walls"):
+        if not MODELS[model].task_dims:
+            raise wt.error("point_m", f"walls need task-space kinematics, which model {model!r} does not have")
+        normal = wt.per_joint("normal", 2, each="task axis")
+        if not np.linalg.norm(normal) > 0:
+            raise wt.error("normal", "must not be the zero vector")
+        walls.append(Wall(wt.per_joint("point_m", 2, each="task axis"), normal,
+                          wt.number("stiffness_n_m", min=0.0, strict_min=True),
+                          wt.number("damping_n_s_m", 0.0, min=0.0), wt.number("friction", 0.0, min=0.0)))
+        wt.done()
     cfg = PlantConfig(model, simulated, gravity, links, payload,
                       t.per_joint("q0_rad", n, 0.0), t.per_joint("qd0_rad_s", n, 0.0), max_step,
                       t.number("feedback_delay_s", 0.0, min=0.0, max=1.0),
-                      t.number("coulomb_velocity_rad_s", 0.01, min=0.0, strict_min=True))
+                      t.number("coulomb_velocity_rad_s", 0.01, min=0.0, strict_min=True), walls)
     t.done()
     return cfg
 
@@ -281,6 +313,15 @@ def _joint(t: Table) -> JointConfig:
         raise t.error("master_id", f"equals can_id {can_id:#x}; replies would look like commands")
     cfg = JointConfig(name, can_id, protocol, limits, torque_limit, master_id,
                       t.number("command_timeout_s", 0.1, min=0.0))
+    t.done()
+    return cfg
+
+
+def _sensor(t: Table) -> SensorConfig:
+    can_id = t.integer("can_id", min=1, max=0x7FF)
+    cfg = SensorConfig(t.string("name"), t.string("kind", choices=("force",)), can_id,
+                       t.integer("reply_id", min(0x7FF, 0x100 + can_id), min=0, max=0x7FF),
+                       t.number("counts_per_n", 100.0, min=0.0, strict_min=True))
     t.done()
     return cfg
 

@@ -2,9 +2,10 @@
 
 Channels, one message per tick unless noted (arrays are in joint order)::
 
-    /joint_state  position_rad, velocity_rad_s, torque_nm, age_ticks
-    /reference    position_rad, velocity_rad_s, acceleration_rad_s2 (joint space) or
-                  position_m, velocity_m_s, acceleration_m_s2 (task space)
+    /joint_state  position_rad, velocity_rad_s, torque_nm, age_ticks, force_n (sensors)
+    /reference    position_rad, velocity_rad_s, acceleration_rad_s2 (joint space),
+                  position_m, velocity_m_s, acceleration_m_s2 (task space), force_n,
+                  rate_n_s, rate2_n_s2 (force) or target, rate, rate2 = [s m, f N] (hybrid)
     /command      requested_nm, torque_nm, clamped
     /controller   the controller's internals (names depend on the law)
     /timing       tick, scheduled_s, start_s, lateness_us, read_us, control_us,
@@ -33,6 +34,13 @@ import orjson
 from mcap.writer import CompressionType, Writer
 
 PER_TICK_TOPICS = ("/joint_state", "/reference", "/command", "/controller", "/timing")
+#: /reference field names (value, rate, acceleration) for each space a trajectory can be in
+REFERENCE_KEYS = {
+    "joint": ("position_rad", "velocity_rad_s", "acceleration_rad_s2"),
+    "task": ("position_m", "velocity_m_s", "acceleration_m_s2"),
+    "force": ("force_n", "rate_n_s", "rate2_n_s2"),
+    "hybrid": ("target", "rate", "rate2"),  # [s_d m, f_d N] and their derivatives
+}
 _NUM = {"type": "number"}
 _NUMS = {"type": "array", "items": _NUM}
 _BOOLS = {"type": "array", "items": {"type": "boolean"}}
@@ -58,13 +66,11 @@ class McapLog:
         self.flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
         self.internals = controller_internals
-        self._ref_keys = (("position_rad", "velocity_rad_s", "acceleration_rad_s2") if reference_space == "joint"
-                          else ("position_m", "velocity_m_s", "acceleration_m_s2"))
+        self._ref_keys = REFERENCE_KEYS[reference_space]
         specs = {
             "/joint_state": ("hil.JointState", {"position_rad": _NUMS, "velocity_rad_s": _NUMS,
-                                                "torque_nm": _NUMS, "age_ticks": _NUMS}),
-            "/reference": ("hil.Reference" if reference_space == "joint" else "hil.TaskReference",
-                           {k: _NUMS for k in self._ref_keys}),
+                                                "torque_nm": _NUMS, "age_ticks": _NUMS, "force_n": _NUMS}),
+            "/reference": (f"hil.Reference.{reference_space}", {k: _NUMS for k in self._ref_keys}),
             "/command": ("hil.Command", {"requested_nm": _NUMS, "torque_nm": _NUMS, "clamped": _BOOLS}),
             "/controller": ("hil.ControllerInternals", {name: _SIGNAL for name in controller_internals}),
             "/timing": ("hil.Timing", {k: _NUM for k in ("tick", "scheduled_s", "start_s", "lateness_us", "read_us",
@@ -124,7 +130,8 @@ class McapLog:
             else:
                 _, t_s, k, state, ref, requested, cmd, internals, timing = item
                 self._add("/joint_state", t_s, {"t_s": t_s, "position_rad": state.q, "velocity_rad_s": state.qd,
-                                                "torque_nm": state.tau_meas, "age_ticks": state.age_ticks})
+                                                "torque_nm": state.tau_meas, "age_ticks": state.age_ticks,
+                                                "force_n": state.force_n})
                 p, v, a = self._ref_keys
                 self._add("/reference", t_s, {"t_s": t_s, p: ref.q_d, v: ref.qd_d, a: ref.qdd_d})
                 self._add("/command", t_s, {"t_s": t_s, "requested_nm": requested, "torque_nm": cmd.tau_nm,

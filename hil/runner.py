@@ -17,6 +17,7 @@ import can
 
 from firmware_bridge.joint_bus import JointBus
 from firmware_bridge.protocols import PROTOCOLS
+from firmware_bridge.protocols.force_sensor import ForceSensor
 from firmware_bridge.transport import open_can_bus
 from hil.arm import ArmIO
 from hil.clock import LockstepClock, RealtimeClock
@@ -26,6 +27,7 @@ from hil.log import McapLog
 from hil.loop import LoopResult, run_loop
 from hil.safety import TorqueClamp
 from sim_plant.drivers import SIM_DRIVERS
+from sim_plant.sensors import SimForceSensor
 from sim_plant.server import PlantServer
 
 
@@ -91,7 +93,8 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
         bus = open_can_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
         stack.callback(bus.shutdown)
         drivers = [PROTOCOLS[j.protocol](j.can_id, j.limits, j.master_id) for j in cfg.joints]
-        arm = ArmIO(JointBus(bus, drivers), cfg.joint_names)
+        sensors = [ForceSensor(s.can_id, s.reply_id, s.counts_per_n) for s in cfg.sensors]
+        arm = ArmIO(JointBus(bus, drivers, sensors), cfg.joint_names)
         plant = _start_plant(cfg, model, stack) if cfg.plant.simulated else None
         clock = LockstepClock(period, plant.step_to) if lockstep else RealtimeClock(period)
         controller = CONTROLLERS[cfg.controller_kind](cfg.controller_params, cfg.controller_context)
@@ -139,8 +142,10 @@ def _start_plant(cfg: Config, model, stack: contextlib.ExitStack) -> PlantServer
     plant_bus = can.Bus(interface="virtual", channel=cfg.bus.channel, receive_own_messages=False)
     stack.callback(plant_bus.shutdown)
     drivers = [SIM_DRIVERS[j.protocol](j.can_id, j.limits, j.master_id, j.command_timeout_s) for j in cfg.joints]
+    sensors = [SimForceSensor(s.can_id, s.reply_id, s.counts_per_n) for s in cfg.sensors]
     p = cfg.plant
-    return PlantServer(model, drivers, plant_bus, p.q0_rad, p.qd0_rad_s, p.max_step_s, p.feedback_delay_s, p.payload)
+    return PlantServer(model, drivers, plant_bus, p.q0_rad, p.qd0_rad_s, p.max_step_s, p.feedback_delay_s,
+                       p.payload, walls=p.walls, sensors=sensors)
 
 
 @contextlib.contextmanager

@@ -11,12 +11,15 @@ class JointState:
     """Feedback at tick time: position [rad], velocity [rad/s], measured torque [N·m].
 
     ``age_ticks[i]`` counts the ticks since joint i last answered (0 = fresh).
+    ``force_n`` holds [Fx, Fy, Fz] [N] of each force sensor in turn (empty without
+    sensors): what the tool applies to its surroundings, in the base frame.
     """
 
     q: np.ndarray
     qd: np.ndarray
     tau_meas: np.ndarray
     age_ticks: np.ndarray
+    force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 @dataclass(frozen=True, slots=True)

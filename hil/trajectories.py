@@ -8,6 +8,9 @@ ends). Every parameter takes one number per joint or one number for all joints.
 Task space (x_d [m] of the end effector in the arm's plane): ``point``, ``line``
 (minimum-jerk along a straight segment) and ``circle``. The :class:`Reference`
 of a task-space trajectory holds x_d, x_d', x_d''.
+
+Force (f_d [N] pressed on a surface): ``force``. Hybrid ([s_d [m] along the
+surface, f_d [N] into it]): ``wall_slide``.
 """
 from __future__ import annotations
 
@@ -157,9 +160,70 @@ class Circle(Trajectory):
                          -r * w * w * np.array([c, s]))
 
 
+def _min_jerk(tau: float) -> tuple[float, float, float]:
+    """s, ds/dtau, d2s/dtau2 of 10 tau^3 - 15 tau^4 + 6 tau^5 on [0, 1] (flat outside)."""
+    if tau <= 0.0 or tau >= 1.0:
+        return (0.0 if tau <= 0.0 else 1.0), 0.0, 0.0
+    return (tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2), 30.0 * tau**2 * (1.0 - tau) ** 2,
+            60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau))
+
+
+class ForceProfile(Trajectory):
+    """f_d = initial_n + (target_n - initial_n) s(t / ramp_s) + amplitude_n (1 - cos 2 pi f t) [N],
+    s the minimum-jerk ramp: a time-varying force reference with smooth derivatives."""
+
+    space = "force"
+
+    def __init__(self, initial_n: float, target_n: float, ramp_s: float, amplitude_n: float, frequency_hz: float):
+        self.f0, self.df, self.T, self.A, self.w = initial_n, target_n - initial_n, ramp_s, amplitude_n, \
+            2.0 * math.pi * frequency_hz
+
+    @classmethod
+    def parse(cls, t: Table, n: int, prefix: str = "") -> ForceProfile:
+        return cls(t.number(f"{prefix}initial_n", 0.0), t.number(f"{prefix}target_n"),
+                   t.number(f"{prefix}ramp_s", 0.5, min=0.0, strict_min=True),
+                   t.number(f"{prefix}amplitude_n", 0.0), t.number(f"{prefix}frequency_hz", 0.0, min=0.0))
+
+    def force(self, t_s: float) -> tuple[float, float, float]:
+        s, ds, dds = _min_jerk(t_s / self.T)
+        wt = self.w * t_s
+        return (self.f0 + self.df * s + self.A * (1.0 - math.cos(wt)),
+                self.df * ds / self.T + self.A * self.w * math.sin(wt),
+                self.df * dds / self.T**2 + self.A * self.w**2 * math.cos(wt))
+
+    def sample(self, t_s: float) -> Reference:
+        f, fd, fdd = self.force(t_s)
+        return Reference(np.array([f]), np.array([fd]), np.array([fdd]))
+
+    def largest_step_rad(self) -> float:
+        return abs(self.df)
+
+
+class WallSlide(Trajectory):
+    """[s_d, f_d]: s_d = start_m + amplitude_m (1 - cos 2 pi f t) [m] along the surface while
+    pressing f_d (the ``force`` profile, its keys prefixed ``force_``) into it."""
+
+    space = "hybrid"
+
+    def __init__(self, start_m: float, amplitude_m: float, frequency_hz: float, force: ForceProfile):
+        self.s0, self.A, self.w, self.force = start_m, amplitude_m, 2.0 * math.pi * frequency_hz, force
+
+    @classmethod
+    def parse(cls, t: Table, n: int) -> WallSlide:
+        return cls(t.number("start_m", 0.0), t.number("amplitude_m"), t.number("frequency_hz", min=0.0),
+                   ForceProfile.parse(t, 1, prefix="force_"))
+
+    def sample(self, t_s: float) -> Reference:
+        wt = self.w * t_s
+        f, fd, fdd = self.force.force(t_s)
+        return Reference(np.array([self.s0 + self.A * (1.0 - math.cos(wt)), f]),
+                         np.array([self.A * self.w * math.sin(wt), fd]),
+                         np.array([self.A * self.w**2 * math.cos(wt), fdd]))
+
+
 TRAJECTORIES: dict[str, type[Trajectory]] = {
     "step": Step, "one_minus_cos": OneMinusCos, "sine": Sine, "min_jerk": MinJerk,
-    "point": Point, "line": Line, "circle": Circle,
+    "point": Point, "line": Line, "circle": Circle, "force": ForceProfile, "wall_slide": WallSlide,
 }
 
 

@@ -27,6 +27,8 @@ import numpy as np
 
 from sim_plant.drivers.base import SimDriver
 from sim_plant.dynamics.base import ArmModel
+from sim_plant.environment import Wall
+from sim_plant.sensors import SimSensor
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,7 +44,8 @@ class PlantServer:
     def __init__(self, model: ArmModel, drivers: list[SimDriver], bus: can.BusABC,
                  q0: np.ndarray, qd0: np.ndarray | None = None, max_step_s: float = 5e-4,
                  feedback_delay_s: float = 0.0, payload: Payload | None = None,
-                 on_event: Callable[[float, str, str], None] | None = None):
+                 on_event: Callable[[float, str, str], None] | None = None,
+                 walls: list[Wall] = (), sensors: list[SimSensor] = ()):
         if len(drivers) != model.n:
             raise ValueError(f"{model.n} joints need {model.n} drivers, got {len(drivers)}")
         self.model = model
@@ -55,14 +58,31 @@ class PlantServer:
         self.feedback_delay_s = feedback_delay_s
         self.payload = payload
         self.on_event = on_event
-        self._route = {cid: i for i, d in enumerate(drivers) for cid in d.listen_ids}
+        self.walls = list(walls)
+        if self.walls and not model.task_dims:
+            raise ValueError(f"walls need task-space kinematics, which {type(model).__name__} does not have")
+        self.sensors = list(sensors)
+        devices = [*drivers, *self.sensors]
+        self._route = {cid: i for i, d in enumerate(devices) for cid in d.listen_ids}
         # (t, q, qd, tau) at the start of every substep, long enough to look back feedback_delay_s.
         self._history = collections.deque(maxlen=int(math.ceil(feedback_delay_s / max_step_s)) + 3)
         self.frames_ignored = 0
 
     # -- physics -----------------------------------------------------------
     def torques(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """The drivers' joint torques [N·m]."""
         return np.array([d.torque(t, q[i], qd[i]) for i, d in enumerate(self.drivers)])
+
+    def external_torques(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """J^T F of every wall in contact [N·m]."""
+        if not self.walls:
+            return 0.0
+        return self.model.jacobian(q).T @ self.contact_force(q, qd)
+
+    def contact_force(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Sum of the walls' forces on the end effector [N], base frame."""
+        x, xd = self.model.tip_position(q), self.model.jacobian(q) @ qd
+        return sum((w.force_on_tip(x, xd) for w in self.walls), np.zeros(self.model.task_dims))
 
     def _rk4(self, h: float) -> None:
         n, t, f = self.model.n, self.t, self.model.acceleration
@@ -72,7 +92,8 @@ class PlantServer:
 
         def xdot(t, x, tau=None):
             q, qd = x[:n], x[n:]
-            return np.concatenate((qd, f(q, qd, self.torques(t, q, qd) if tau is None else tau)))
+            tau = self.torques(t, q, qd) if tau is None else tau
+            return np.concatenate((qd, f(q, qd, tau + self.external_torques(q, qd))))
 
         k1 = xdot(t, x, tau)
         k2 = xdot(t + 0.5 * h, x + (0.5 * h) * k1)
@@ -118,16 +139,24 @@ class PlantServer:
 
     # -- the wire ----------------------------------------------------------
     def _receive(self, msg: can.Message) -> int | None:
-        """Hand a frame to its driver at the present plant time; the driver index if it answers."""
+        """Hand a frame to its device (drivers, then sensors) at the present plant time;
+        the device's index if it answers."""
         i = self._route.get(msg.arbitration_id)
         if i is None or msg.is_error_frame or msg.is_remote_frame:
             self.frames_ignored += 1
             return None
-        return i if self.drivers[i].receive(msg, self.t, self.q[i], self.qd[i]) else None
+        n = len(self.drivers)
+        if i < n:
+            return i if self.drivers[i].receive(msg, self.t, self.q[i], self.qd[i]) else None
+        return i if self.sensors[i - n].receive(msg) else None
 
     def _send_reply(self, i: int, state: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
         q, qd, tau = state
-        self.bus.send(self.drivers[i].reply(q[i], qd[i], tau[i]))
+        n = len(self.drivers)
+        if i < n:
+            self.bus.send(self.drivers[i].reply(q[i], qd[i], tau[i]))
+        else:  # a force sensor at the tip measures what the tip applies to the surfaces
+            self.bus.send(self.sensors[i - n].reply(-self.contact_force(q, qd) if self.walls else np.zeros(2)))
 
     def step_to(self, t_end: float) -> None:
         """Lockstep service: receive pending frames now, integrate to ``t_end``, reply."""

@@ -17,7 +17,7 @@ MAIN = CONFIGS / "two_link_sim.toml"
     ("loop.bogus=1", "loop.bogus: unknown key"),
     ("controller.kp=[1, 2, 3]", "controller.kp: expected 2 values (one per joint), got 3"),
     ("controller.kd='soft'", "controller.kd: expected a number or an array of 2 numbers, got a string"),
-    ("controller.kind='lqr'", "controller.kind: unknown value 'lqr'; expected one of mrac, operational_space, pd,"),
+    ("controller.kind='lqr'", "controller.kind: unknown value 'lqr'; expected one of adaptive_force, adaptive_hybrid"),
     ("controller.ki=1", "controller.ki: unknown key"),  # PD has no ki
     ("plant.links.0.mass='heavy'", "plant.links[0].mass: expected a number, got a string"),
     ("plant.links[1].com_angle_deg=270", "plant.links[1].com_angle_deg: must be <= 180, got 270"),

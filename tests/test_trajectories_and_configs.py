@@ -18,6 +18,9 @@ PARAMS = {
     "point": {"target_m": [0.3, -0.2]},
     "line": {"start_m": [0.3, -0.2], "target_m": [0.1, -0.4], "duration_s": 1.0, "at_s": 0.5},
     "circle": {"center_m": [0.2, -0.3], "radius_m": 0.08, "frequency_hz": 0.7, "phase_rad": 0.3},
+    "force": {"initial_n": 1.0, "target_n": 5.0, "ramp_s": 1.0, "amplitude_n": 2.0, "frequency_hz": 0.5},
+    "wall_slide": {"start_m": 0.05, "amplitude_m": 0.05, "frequency_hz": 0.2, "force_target_n": 5.0,
+                   "force_ramp_s": 0.8, "force_amplitude_n": 1.0, "force_frequency_hz": 0.7},
 }
 
 
@@ -59,8 +62,9 @@ def test_every_shipped_config_runs_and_tracks(name, tmp_path):
     res = run(cfg, tmp_path / "run.mcap")
     m = analyze(res.log_path)
     assert m["ticks"] == cfg.loop.ticks
-    for j in m["task_axes"] or m["joints"]:
-        assert j["settling_time_s"] is not None, (name, j)
+    if m["space"] in ("joint", "task"):  # force runs are held to account in test_force.py
+        for j in m["task_axes"] or m["joints"]:
+            assert j["settling_time_s"] is not None, (name, j)
 
 
 def test_payload_grasp_is_an_event_and_pid_recovers(tmp_path):

@@ -3,6 +3,8 @@
 A user adds a law by subclassing :class:`Controller` and calling
 :func:`register_controller` before the config is loaded.
 """
+from hil.controllers.adaptive_force import AdaptiveForce
+from hil.controllers.adaptive_hybrid import AdaptiveHybrid
 from hil.controllers.base import Controller, ControllerContext
 from hil.controllers.pd import PD
 from hil.controllers.mrac import MRAC
@@ -13,7 +15,7 @@ from hil.controllers.slotine_li import SlotineLi
 
 CONTROLLERS: dict[str, type[Controller]] = {
     "pd": PD, "pid": PID, "slotine_li": SlotineLi, "mrac": MRAC, "pid_mrac": PIDMRAC,
-    "operational_space": OperationalSpace,
+    "operational_space": OperationalSpace, "adaptive_force": AdaptiveForce, "adaptive_hybrid": AdaptiveHybrid,
 }
 
 

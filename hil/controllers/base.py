@@ -20,7 +20,8 @@ class ControllerContext:
     n: int  # joints
     dt_s: float  # loop period
     torque_limit_nm: np.ndarray  # per joint, as the safety layer enforces it
-    model: Any = None  # the nominal arm model (sim_plant.dynamics.ArmModel) or None
+    model: Any = None  # the nominal arm model (sim_plant.dynamics.ArmModel)
+    force_sensors: int = 0  # force sensors configured; JointState.force_n holds 3 values per sensor
 
 
 class Controller(ABC):

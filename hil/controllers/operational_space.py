@@ -85,37 +85,52 @@ class OperationalSpace(Controller):
         self.q_hold = None
 
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
-        p, q, qd, model = self.p, state.q, state.qd, self.model
+        q, qd, model = state.q, state.qd, self.model
         J = model.jacobian(q)
         det_J = float(np.linalg.det(J))
         x = model.tip_position(q)
-        x_tilde = x - ref.q_d
-        events = []
-        if not self.holding and abs(det_J) < self.det_enter:
-            self.holding, self.q_hold = True, q.copy()
-            events.append(("singularity", f"|det J| = {abs(det_J):.3g} m² < {self.det_enter:.3g} m²: holding "
-                                          "the joints where they are (estimated gravity and joint PD)"))
-        elif self.holding and abs(det_J) > self.det_leave and np.linalg.norm(x_tilde) < p.resume_distance_m:
-            self.holding = False
-            events.append(("singularity_cleared", f"|det J| = {abs(det_J):.3g} m²: tracking again"))
-        zero = np.zeros(model.n)
+        S_x, x_r_dot, x_r_ddot, tracking_error = self.task_references(state, ref, x, J @ qd)
+        events = self._singularity_guard(q, det_J, tracking_error)
         if self.holding:
-            Y = model.regressor(q, qd, zero, zero)  # Y(q, q', 0, 0) a_hat = g_hat(q)
-            tau = Y @ self.a_hat - p.K_hold_p * (q - self.q_hold) - p.K_hold_d * qd
-            S_x, S_q, a_hat = J @ qd, qd, self.a_hat
+            tau, S_x, S_q, a_hat = self._hold(q, qd, J)
         else:
-            x_tilde_dot = J @ qd - ref.qd_d
-            S_x = x_tilde_dot + p.lam * x_tilde  # eq. 23
-            x_r_dot = ref.qd_d - p.lam * x_tilde  # eq. 24
-            x_r_ddot = ref.qdd_d - p.lam * x_tilde_dot
-            q_r_dot = np.linalg.solve(J, x_r_dot)
-            q_r_ddot = np.linalg.solve(J, x_r_ddot - model.jacobian_dot(q, qd) @ q_r_dot)
-            Y = model.regressor(q, qd, q_r_dot, q_r_ddot)
-            tau = Y @ self.a_hat - J.T @ (p.K_D * S_x)  # eq. 26 and 21: tau = J^T (y a_hat - K_D S)
-            S_q = np.linalg.solve(J, S_x)  # = q' - q_r'
-            a_hat = self.a_hat
-            self.a_hat = a_hat - self.dt * p.P * (Y.T @ S_q)  # eq. 30: -P y^T S with y = J^-T Y
+            tau, S_q, a_hat = self._track(q, qd, J, S_x, x_r_dot, x_r_ddot)
         a_tilde = a_hat - self.a
         V = 0.5 * S_q @ model.inertia_matrix(q) @ S_q + 0.5 * a_tilde @ (self.P_inv * a_tilde)  # eq. 28
-        return ControlOutput(tau, {"x_m": x, "x_tilde_m": x_tilde, "S": S_x, "a_hat": a_hat, "V": float(V),
+        return ControlOutput(tau, {"x_m": x, "x_tilde_m": x - ref.q_d, "S": S_x, "a_hat": a_hat, "V": float(V),
                                    "det_J": det_J, "holding": float(self.holding)}, events)
+
+    def task_references(self, state: JointState, ref: Reference, x: np.ndarray, x_dot: np.ndarray):
+        """S, x_r', x_r'' and the tracking error (eq. 23-24)."""
+        lam = self.p.lam
+        x_tilde = x - ref.q_d
+        x_tilde_dot = x_dot - ref.qd_d
+        return (x_tilde_dot + lam * x_tilde, ref.qd_d - lam * x_tilde, ref.qdd_d - lam * x_tilde_dot, x_tilde)
+
+    def _track(self, q, qd, J, S_x, x_r_dot, x_r_ddot):
+        """tau = J^T (y a_hat - K_D S) = Y a_hat - J^T K_D S; a_hat' = -P Y^T J^-1 S (eq. 26, 21, 30)."""
+        q_r_dot = np.linalg.solve(J, x_r_dot)
+        q_r_ddot = np.linalg.solve(J, x_r_ddot - self.model.jacobian_dot(q, qd) @ q_r_dot)
+        Y = self.model.regressor(q, qd, q_r_dot, q_r_ddot)
+        tau = Y @ self.a_hat - J.T @ (self.p.K_D * S_x)
+        S_q = np.linalg.solve(J, S_x)  # = q' - q_r'
+        a_hat = self.a_hat
+        self.a_hat = a_hat - self.dt * self.p.P * (Y.T @ S_q)
+        return tau, S_q, a_hat
+
+    def _hold(self, q, qd, J):
+        """Estimated gravity, Y(q, q', 0, 0) a_hat = g_hat(q), plus a joint PD about q_hold."""
+        zero = np.zeros(self.model.n)
+        g_hat = self.model.regressor(q, qd, zero, zero) @ self.a_hat
+        tau = g_hat - self.p.K_hold_p * (q - self.q_hold) - self.p.K_hold_d * qd
+        return tau, J @ qd, qd, self.a_hat
+
+    def _singularity_guard(self, q, det_J: float, tracking_error: np.ndarray) -> list[tuple[str, str]]:
+        if not self.holding and abs(det_J) < self.det_enter:
+            self.holding, self.q_hold = True, q.copy()
+            return [("singularity", f"|det J| = {abs(det_J):.3g} m² < {self.det_enter:.3g} m²: holding "
+                                    "the joints where they are (estimated gravity and joint PD)")]
+        if self.holding and abs(det_J) > self.det_leave and np.linalg.norm(tracking_error) < self.p.resume_distance_m:
+            self.holding = False
+            return [("singularity_cleared", f"|det J| = {abs(det_J):.3g} m²: tracking again")]
+        return []
