@@ -12,7 +12,7 @@ CONFIGS = ROOT / "configs"
 
 @pytest.fixture
 def links():
-    """Two links with off-axis centres of mass, as in configs/two_link_sim.toml."""
+    """Two links with off-axis centres of mass, as in configs/two_link_sim.toml (first link tilted)."""
     return [Link(1.0, 0.30, 0.15, math.radians(-4.0), 0.0075, 0.0, 0.0),
             Link(0.8, 0.25, 0.12, math.radians(5.0), 0.0042, 0.0, 0.0)]
 

@@ -94,7 +94,7 @@ def test_wrong_adaptation_sign_makes_V_grow(links):
 
 
 def test_slotine_li_through_the_bus_tracks_and_adapts_after_a_grasp(tmp_path):
-    res = run(load_config(CONFIGS / "two_link_slotine_li.toml"), tmp_path / "sl.mcap")
+    res = run(load_config(CONFIGS / "two_link_sim.toml"), tmp_path / "sl.mcap")
     m = analyze(res.log_path)
     late = analyze(res.log_path, window="17:20")
     for j in late["joints"]:

@@ -68,7 +68,7 @@ def test_settling_time_definition():
 
 
 def test_realtime_run_keeps_absolute_deadlines(tmp_path):
-    cfg = load_config(CONFIGS / "two_link_sim.toml", ["loop.duration_s=1.0", "loop.clock='realtime'"])
+    cfg = load_config(CONFIGS / "two_link_pd.toml", ["loop.duration_s=1.0", "loop.clock='realtime'"])
     res = run(cfg, tmp_path / "rt.mcap")
     log = read_log(res.log_path)
     tim = log.topics["/timing"]

@@ -14,7 +14,7 @@ from hil.runner import run
 from conftest import CONFIGS
 
 
-def _run(tmp_path, name="run", overrides=(), config="two_link_sim.toml"):
+def _run(tmp_path, name="run", overrides=(), config="two_link_pd.toml"):
     cfg = load_config(CONFIGS / config, list(overrides))
     return run(cfg, tmp_path / f"{name}.mcap")
 
@@ -26,7 +26,7 @@ def test_pd_with_gravity_compensation_settles_on_a_set_point(tmp_path):
     res = _run(tmp_path, overrides=[SETPOINT, "loop.duration_s=4"])
     m = analyze(res.log_path)
     assert m["tolerance"] == pytest.approx(0.02 * 0.9708) and m["tolerance_unit"] == "rad"  # 2% of the largest step (the shoulder's)
-    cfg = load_config(CONFIGS / "two_link_sim.toml")
+    cfg = load_config(CONFIGS / "two_link_pd.toml")
     kp = np.array([60.0, 30.0])
     # With g(q) compensated only Coulomb friction (and the 12-bit torque quantum) can hold
     # the arm off target: the residual is within F_c / K_P.

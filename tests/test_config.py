@@ -8,7 +8,7 @@ from hil.config import ConfigError, load_config
 
 from conftest import CONFIGS
 
-MAIN = CONFIGS / "two_link_sim.toml"
+MAIN = CONFIGS / "two_link_pd.toml"
 
 
 @pytest.mark.parametrize("override, message", [
