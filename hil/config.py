@@ -262,7 +262,10 @@ def _plant(t: Table, n: int) -> PlantConfig:
     payload = None
     pt = t.table("payload")
     if pt is not None:
-        payload = Payload(pt.number("mass", min=0.0, strict_min=True), pt.number("at_s", 0.0, min=0.0))
+        payload = Payload(pt.number("mass", min=0.0, strict_min=True), pt.number("at_s", 0.0, min=0.0),
+                          pt.number("release_s", None, min=0.0))
+        if payload.release_s is not None and payload.release_s <= payload.at_s:
+            raise pt.error("release_s", f"must be after at_s = {payload.at_s:g} s")
         pt.done()
     max_step = t.number("max_step_s", 5e-4, min=1e-6, max=0.01)
     walls = []

@@ -117,6 +117,11 @@ class McapLog:
         else:
             self._write(item)
 
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        """A metadata record (written before the first tick)."""
+        with self._lock:
+            self._w.add_metadata(name, data)
+
     # -- the writer --------------------------------------------------------
     def _add(self, topic: str, t_s: float, payload: dict) -> None:
         t_ns = self.start_ns + int(round(t_s * 1e9))

@@ -24,9 +24,10 @@ class ControllerFault(Exception):
 
 
 def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, controller: Controller,
-             safety: TorqueClamp, log: McapLog, progress=None) -> LoopResult:
+             safety: TorqueClamp, log: McapLog, progress=None, inbox=None) -> LoopResult:
     """Run ``n_ticks`` ticks. Exceptions propagate after the tick is logged; the
-    caller stops the drivers (see :func:`hil.runner.run`)."""
+    caller stops the drivers (see :func:`hil.runner.run`). ``inbox`` (a deque of
+    event kinds, filled by whoever logs world events) is handed to the controller."""
     res = LoopResult()
     us = 1e6
     log_us = 0.0
@@ -36,6 +37,8 @@ def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, con
         state = arm.read()
         t1 = time.perf_counter()
         ref = trajectory.sample(t_k)
+        while inbox:
+            controller.notify(inbox.popleft())
         out = controller.update(state, ref)
         cmd = safety.apply(out.tau)
         t2 = time.perf_counter()

@@ -2,6 +2,7 @@
 drivers are simulated (by configuration only)."""
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import gc
@@ -14,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import can
+import orjson
 
 from firmware_bridge.joint_bus import JointBus
 from firmware_bridge.protocols import PROTOCOLS
@@ -101,8 +103,10 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
         log = McapLog(log_path, cfg.resolved, cfg.joint_names, controller.internals,
                       cfg.log.flush_interval_s, threaded=not lockstep, reference_space=cfg.trajectory.space)
         stack.callback(log.close)
+        inbox = collections.deque()  # world events (a grasp) for the controller
         if plant is not None:
-            plant.on_event = log.event
+            plant.on_event = lambda t, kind, message: (log.event(t, kind, message), inbox.append(kind))
+            log.metadata("hil.true_parameters", _true_parameters(cfg))
             if not lockstep:
                 stop = threading.Event()
                 thread = threading.Thread(target=plant.serve_realtime, args=(stop,), name="sim-plant", daemon=True)
@@ -123,7 +127,7 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
             with _stop_on_sigterm():
                 result = run_loop(cfg.loop.ticks, clock, arm, cfg.trajectory, controller,
                                   TorqueClamp(cfg.torque_limits_nm), log,
-                                  Progress(cfg.loop.ticks, period) if progress else None)
+                                  Progress(cfg.loop.ticks, period) if progress else None, inbox)
         except KeyboardInterrupt:
             result.stop_reason = "interrupted"
             log.event(result.ticks * period, "stop", "interrupted (SIGINT/SIGTERM); drivers stopped")
@@ -135,6 +139,18 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
         log.event(result.ticks * period, "stop", f"completed {result.ticks} ticks")
         wall = time.perf_counter() - wall0
     return RunResult(log_path, result, wall, log.dropped_ticks)
+
+
+def _true_parameters(cfg: Config) -> dict[str, str]:
+    """The simulated arm's parameter vector a (and with friction), before and after a payload."""
+    model, payload = cfg.model, cfg.plant.payload
+    out = {"names": orjson.dumps(model.parameter_names(True)).decode(),
+           "a": orjson.dumps(model.parameters(True).tolist()).decode()}
+    if payload is not None:
+        out["a_with_payload"] = orjson.dumps(model.with_tip_mass(payload.mass).parameters(True).tolist()).decode()
+        out["payload_at_s"] = str(payload.at_s)
+        out["payload_release_s"] = str(payload.release_s)
+    return out
 
 
 def _start_plant(cfg: Config, model, stack: contextlib.ExitStack) -> PlantServer:

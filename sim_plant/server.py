@@ -35,6 +35,7 @@ from sim_plant.sensors import SimSensor
 class Payload:
     mass: float  # kg, a point mass at the last link's tip
     at_s: float  # plant time it attaches
+    release_s: float | None = None  # plant time it is let go (None: never)
 
 
 class PlantServer:
@@ -57,6 +58,8 @@ class PlantServer:
         self.max_step_s = max_step_s
         self.feedback_delay_s = feedback_delay_s
         self.payload = payload
+        self._holding_payload = False
+        self._bare_model = model
         self.on_event = on_event
         self.walls = list(walls)
         if self.walls and not model.task_dims:
@@ -115,14 +118,21 @@ class PlantServer:
     def advance_to(self, t_end: float) -> None:
         """Integrate with the drivers' present commands up to plant time ``t_end`` [s]."""
         p = self.payload
-        if p is not None and self.t < p.at_s <= t_end:
+        if p is not None and not self._holding_payload and self.t < p.at_s <= t_end:
             self._integrate(p.at_s)
             # Grasp: the payload moves with the tip from the instant it attaches.
-            self.model = self.model.with_tip_mass(p.mass)
-            self.payload = None
-            if self.on_event is not None:
-                self.on_event(self.t, "payload_attach", f"payload of {p.mass} kg attached at the tip")
+            self._bare_model, self.model = self.model, self.model.with_tip_mass(p.mass)
+            self._holding_payload = True
+            self._event("payload_attach", f"payload of {p.mass} kg attached at the tip")
+        if p is not None and self._holding_payload and p.release_s is not None and self.t < p.release_s <= t_end:
+            self._integrate(p.release_s)
+            self.model, self.payload, self._holding_payload = self._bare_model, None, False
+            self._event("payload_release", f"payload of {p.mass} kg released")
         self._integrate(t_end)
+
+    def _event(self, kind: str, message: str) -> None:
+        if self.on_event is not None:
+            self.on_event(self.t, kind, message)
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """State (q, qd, tau) at plant time ``t`` <= now: linear between substeps, clamped to the history."""

@@ -74,13 +74,15 @@ def test_one_link_slotine_li_matched_V(links):
 
 def test_wrong_adaptation_sign_makes_V_grow(links):
     """The monitor can fail: with the adaptation law's sign flipped V grows."""
+    from hil.controllers.adaptation import RobustAdaptation
     from hil.controllers.slotine_li import SlotineLi, SlotineLiParams
     arm = TwoLink(links, 9.81)
     traj = OneMinusCos(np.array([-1.0, 0.3]), np.array([0.6, 0.8]), np.array([0.3, 0.5]))
     dt = 2e-4
     ctx = ControllerContext(2, dt, np.full(2, np.inf), arm)
     P = np.array([0.05] * 4 + [5.0] * 4)
-    ctrl = SlotineLi(SlotineLiParams(np.full(2, 5.0), np.array([2.0, 1.0]), -P, np.zeros(8), False), ctx)
+    off = RobustAdaptation(None, None, 0.0, 10.0, 0.0)
+    ctrl = SlotineLi(SlotineLiParams(np.full(2, 5.0), np.array([2.0, 1.0]), -P, np.zeros(8), False, off), ctx)
     q, qd, V = traj.sample(0).q_d + 0.2, np.zeros(2), []
     a = arm.parameters()
     for k in range(2000):
@@ -247,3 +249,104 @@ def test_operational_space_V_is_non_increasing_on_a_matched_model(links):
         return np.array(V)
 
     _assert_non_increasing_to_integration_tolerance(V_at, converged=0.95)
+
+
+def _exact_run(model, keys, traj, dt, T, q0=None):
+    ctx = ControllerContext(model.n, dt, np.full(model.n, np.inf), model)
+    cls = CONTROLLERS["slotine_li"]
+    ctrl = cls(cls.parse(Table(dict(keys), "controller", "test"), ctx), ctx)
+    q = traj.sample(0.0).q_d.copy() if q0 is None else q0
+    qd = traj.sample(0.0).qd_d.copy()
+    err = []
+    for k in range(int(T / dt)):
+        ref = traj.sample(k * dt)
+        out = ctrl.update(JointState(q, qd, np.zeros(model.n), np.zeros(model.n)), ref)
+        err.append(q - ref.q_d)
+        q, qd = _rk4(model, q, qd, out.tau, dt)
+    return ctrl, np.array(err)
+
+
+def test_estimates_converge_under_persistent_excitation(links):
+    """Horizontal two-link, two incommensurate frequencies: a_hat -> a. (In the vertical plane the
+    8 parameters converge far more slowly: a1 is still 27% off after 60 s on a similar motion.)"""
+    from hil.trajectories import Sine
+    arm = TwoLink(links, 0.0)
+    traj = Sine(np.array([-1.0, 0.5]), np.array([0.9, 1.0]), np.array([0.37, 0.61]), np.array([0.0, 1.0]))
+    gamma = [0.5, 0.2, 0.2, 0.2]
+    a = arm.parameters()
+    ctrl, err = _exact_run(arm, {"lambda": 5.0, "kd": 2.0, "gamma": gamma}, traj, 1e-3, 40.0)
+    a_hat = ctrl.adaptation.a_hat
+    assert np.linalg.norm(a_hat - a) < 0.01 * np.linalg.norm(a)  # from a_hat0 = 0 to within 1%
+    assert np.max(np.abs(err[-2000:])) < 1e-3  # and the tracking error goes to zero with them
+
+
+def test_tracking_error_goes_to_zero_on_a_matched_model(links):
+    """Vertical two-link, a_hat0 = 0, a smooth trajectory: q~ -> 0 although a_hat need not converge."""
+    arm = TwoLink(links, 9.81)
+    traj = OneMinusCos(np.array([-1.0, 0.3]), np.array([0.6, 0.8]), np.array([0.3, 0.5]))
+    keys = {"lambda": 5.0, "kd": [2.0, 1.0], "gamma": [0.05] * 4 + [5.0] * 4}
+    _, err = _exact_run(arm, keys, traj, 1e-3, 30.0, q0=np.array([-0.8, 0.5]))
+    windows = [np.max(np.abs(err[i:i + 3000])) for i in range(0, 30000, 3000)]
+    assert all(b <= a for a, b in zip(windows, windows[1:]))  # every 3 s the worst error is smaller
+    assert windows[-1] < 0.05 * windows[0]
+
+
+def test_after_a_grasp_adaptive_recovers_and_same_gain_pd_does_not(tmp_path):
+    """Same gains: PD K_P = K_D lambda, K_D = K_D, with gravity compensation from the
+    (pre-grasp) model, against Slotine-Li whose estimates start at that model."""
+    base = CONFIGS / "two_link_sim.toml"
+    cfg = load_config(base)
+    a = cfg.model.parameters()
+    lam, kd = [10.0, 10.0], [4.0, 2.0]
+    common = ["loop.duration_s=16", "plant.payload.mass=0.6", "plant.payload.at_s=4.0"]
+    adaptive = run(load_config(base, common + [f"controller.a_hat0={a.tolist()}"]), tmp_path / "sl.mcap")
+    pd = run(load_config(base, common + [
+        f"controller={{kind='pd', kp=[{lam[0] * kd[0]}, {lam[1] * kd[1]}], kd={kd}, gravity_compensation=true}}"]),
+        tmp_path / "pd.mcap")
+    after = {name: analyze(r.log_path, window="4:6")["joints"] for name, r in (("sl", adaptive), ("pd", pd))}
+    late = {name: analyze(r.log_path, window="13:16")["joints"] for name, r in (("sl", adaptive), ("pd", pd))}
+    for j in range(2):
+        assert late["sl"][j]["rms_error_rad"] < 0.5 * after["sl"][j]["rms_error_rad"]  # the adaptive one recovers
+        assert late["pd"][j]["rms_error_rad"] > 0.8 * after["pd"][j]["rms_error_rad"]  # PD keeps its error
+    assert late["sl"][0]["rms_error_rad"] < 0.3 * late["pd"][0]["rms_error_rad"]
+
+
+def test_true_parameters_are_in_the_log(tmp_path):
+    import orjson
+    from mcap.reader import make_reader
+    res = run(load_config(CONFIGS / "two_link_sim.toml", ["loop.duration_s=0.1"]), tmp_path / "t.mcap")
+    with open(res.log_path, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    truth = meta["hil.true_parameters"]
+    names = orjson.loads(truth["names"])
+    assert names[:4] == ["a1", "a2", "a3", "a4"] and names[-2:] == ["D1", "D2"]
+    cfg = load_config(CONFIGS / "two_link_sim.toml")
+    assert np.allclose(orjson.loads(truth["a"]), cfg.model.parameters(True))
+    assert np.allclose(orjson.loads(truth["a_with_payload"]), cfg.model.with_tip_mass(0.4).parameters(True))
+
+
+def test_projection_and_sigma_modification(links):
+    arm = TwoLink(links, 9.81)
+    traj = OneMinusCos(np.array([-1.0, 0.3]), np.array([0.6, 0.8]), np.array([0.3, 0.5]))
+    gamma = [0.05] * 4 + [5.0] * 4
+    lo, hi = np.zeros(8) - 0.01, np.array([0.2, 0.05, 0.05, 0.01, 5.0, 0.5, 2.0, 0.2])
+    ctrl, _ = _exact_run(arm, {"lambda": 5.0, "kd": [2.0, 1.0], "gamma": gamma, "a_min": lo.tolist(),
+                               "a_max": hi.tolist()}, traj, 1e-3, 5.0)
+    free, _ = _exact_run(arm, {"lambda": 5.0, "kd": [2.0, 1.0], "gamma": gamma}, traj, 1e-3, 5.0)
+    assert np.all(ctrl.adaptation.a_hat >= lo) and np.all(ctrl.adaptation.a_hat <= hi)
+    assert np.any(free.adaptation.a_hat < lo) or np.any(free.adaptation.a_hat > hi)  # the bounds did act
+    leaky, _ = _exact_run(arm, {"lambda": 5.0, "kd": [2.0, 1.0], "gamma": gamma, "sigma": 5.0}, traj, 1e-3, 5.0)
+    assert np.linalg.norm(leaky.adaptation.a_hat) < np.linalg.norm(free.adaptation.a_hat)  # pulled to a_hat0 = 0
+
+
+def test_restart_boosts_adaptation_after_a_payload_event(links):
+    from hil.controllers.adaptation import Adaptation, RobustAdaptation
+    ad = Adaptation(np.ones(2), np.zeros(2), RobustAdaptation(None, None, 0.0, 10.0, 0.5), 0.01)
+    ad.step(np.array([1.0, -1.0]))
+    assert np.allclose(ad.a_hat, [-0.01, 0.01])
+    ad.notify("payload_attach")
+    for _ in range(50):  # 0.5 s at 10x the gain
+        ad.step(np.array([1.0, -1.0]))
+    assert np.allclose(ad.a_hat, [-0.01 - 50 * 0.1, 0.01 + 50 * 0.1])
+    ad.step(np.array([1.0, -1.0]))  # back to the normal gain
+    assert np.allclose(ad.a_hat, [-0.01 - 5.0 - 0.01, 0.01 + 5.0 + 0.01])

@@ -44,3 +44,6 @@ class Controller(ABC):
     @abstractmethod
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
         """Torque [N·m] for this tick. Called once per tick, in order."""
+
+    def notify(self, kind: str) -> None:
+        """An event of the world (e.g. ``payload_attach``) was logged since the last tick."""

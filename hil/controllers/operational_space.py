@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil.controllers.adaptation import Adaptation, RobustAdaptation
 from hil.controllers.base import Controller, ControllerContext
 from hil.signals import ControlOutput, JointState, Reference
 from hil.table import Table
@@ -45,6 +46,7 @@ class OperationalSpaceParams:
     K_hold_p: np.ndarray  # N·m/rad, per joint
     K_hold_d: np.ndarray  # N·m·s/rad, per joint
     resume_distance_m: float
+    robust: RobustAdaptation
 
 
 class OperationalSpace(Controller):
@@ -67,14 +69,15 @@ class OperationalSpace(Controller):
             t.number("singularity_margin", 0.05, min=0.0, max=0.5, strict_min=True),
             t.per_joint("hold_kp", ctx.n, 10.0, min=0.0),
             t.per_joint("hold_kd", ctx.n, 1.0, min=0.0),
-            t.number("resume_distance_m", 0.01, min=0.0, strict_min=True))
+            t.number("resume_distance_m", 0.01, min=0.0, strict_min=True),
+            RobustAdaptation.parse(t, names))
 
     def __init__(self, params: OperationalSpaceParams, ctx: ControllerContext):
         self.p = params
         self.dt = ctx.dt_s
         self.model = ctx.model
         self.a = ctx.model.parameters()
-        self.a_hat = params.a_hat0.copy()
+        self.adaptation = Adaptation(params.P, params.a_hat0, params.robust, ctx.dt_s)
         self.P_inv = 1.0 / params.P
         # the largest |det J| over the arm's configurations sets the scale of "near singular"
         grid = np.linspace(-np.pi, np.pi, 181)
@@ -83,6 +86,9 @@ class OperationalSpace(Controller):
         self.det_leave = 2.0 * self.det_enter
         self.holding = False
         self.q_hold = None
+
+    def notify(self, kind: str) -> None:
+        self.adaptation.notify(kind)
 
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
         q, qd, model = state.q, state.qd, self.model
@@ -112,18 +118,19 @@ class OperationalSpace(Controller):
         q_r_dot = np.linalg.solve(J, x_r_dot)
         q_r_ddot = np.linalg.solve(J, x_r_ddot - self.model.jacobian_dot(q, qd) @ q_r_dot)
         Y = self.model.regressor(q, qd, q_r_dot, q_r_ddot)
-        tau = Y @ self.a_hat - J.T @ (self.p.K_D * S_x)
+        a_hat = self.adaptation.a_hat
+        tau = Y @ a_hat - J.T @ (self.p.K_D * S_x)
         S_q = np.linalg.solve(J, S_x)  # = q' - q_r'
-        a_hat = self.a_hat
-        self.a_hat = a_hat - self.dt * self.p.P * (Y.T @ S_q)
+        self.adaptation.step(Y.T @ S_q)
         return tau, S_q, a_hat
 
     def _hold(self, q, qd, J):
         """Estimated gravity, Y(q, q', 0, 0) a_hat = g_hat(q), plus a joint PD about q_hold."""
         zero = np.zeros(self.model.n)
-        g_hat = self.model.regressor(q, qd, zero, zero) @ self.a_hat
+        a_hat = self.adaptation.a_hat
+        g_hat = self.model.regressor(q, qd, zero, zero) @ a_hat
         tau = g_hat - self.p.K_hold_p * (q - self.q_hold) - self.p.K_hold_d * qd
-        return tau, J @ qd, qd, self.a_hat
+        return tau, J @ qd, qd, a_hat
 
     def _singularity_guard(self, q, det_J: float, tracking_error: np.ndarray) -> list[tuple[str, str]]:
         if not self.holding and abs(det_J) < self.det_enter:

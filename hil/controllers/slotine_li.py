@@ -19,7 +19,8 @@ two-link arm a = [a1, a2, a3, a4] of Slotine and Li, plus the gravity terms
 a5..a8 in the vertical plane. V is computed against the configured model's
 parameters, which in simulation are the plant's true values (before any payload).
 Discrete time: tau uses a_hat of this tick; a_hat then takes one explicit-Euler
-step of length dt.
+step of length dt. Projection, sigma-modification and restart on payload events
+(:mod:`hil.controllers.adaptation`) are available and off by default.
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil.controllers.adaptation import Adaptation, RobustAdaptation
 from hil.controllers.base import Controller, ControllerContext
 from hil.signals import ControlOutput, JointState, Reference
 from hil.table import Table
@@ -39,6 +41,7 @@ class SlotineLiParams:
     P: np.ndarray  # diagonal of the adaptation gain, per parameter
     a_hat0: np.ndarray
     friction: bool
+    robust: RobustAdaptation
 
 
 class SlotineLi(Controller):
@@ -54,15 +57,18 @@ class SlotineLi(Controller):
             t.per_joint("kd", ctx.n, min=0.0, strict_min=True),
             t.per_joint("gamma", len(names), min=0.0, strict_min=True, each=each),
             t.per_joint("a_hat0", len(names), 0.0, each=each),
-            friction)
+            friction, RobustAdaptation.parse(t, names))
 
     def __init__(self, params: SlotineLiParams, ctx: ControllerContext):
         self.p = params
         self.dt = ctx.dt_s
         self.model = ctx.model
         self.a = ctx.model.parameters(params.friction)  # for V only
-        self.a_hat = params.a_hat0.copy()
+        self.adaptation = Adaptation(params.P, params.a_hat0, params.robust, ctx.dt_s)
         self.P_inv = 1.0 / params.P
+
+    def notify(self, kind: str) -> None:
+        self.adaptation.notify(kind)
 
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
         p, q, qd = self.p, state.q, state.qd
@@ -72,9 +78,9 @@ class SlotineLi(Controller):
         q_r_dot = ref.qd_d - p.lam * q_tilde  # eq. 11
         q_r_ddot = ref.qdd_d - p.lam * q_tilde_dot
         Y = self.model.regressor(q, qd, q_r_dot, q_r_ddot, p.friction)
-        tau = Y @ self.a_hat - p.K_D * S  # eq. 13 (eq. 20 with friction)
-        a_tilde = self.a_hat - self.a
+        a_hat = self.adaptation.a_hat
+        tau = Y @ a_hat - p.K_D * S  # eq. 13 (eq. 20 with friction)
+        a_tilde = a_hat - self.a
         V = 0.5 * S @ self.model.inertia_matrix(q) @ S + 0.5 * a_tilde @ (self.P_inv * a_tilde)  # eq. 15
-        a_hat = self.a_hat
-        self.a_hat = a_hat - self.dt * p.P * (Y.T @ S)  # eq. 17
+        self.adaptation.step(Y.T @ S)  # eq. 17: a_hat' = -P Y^T S
         return ControlOutput(tau, {"S": S, "a_hat": a_hat, "V": float(V)})
