@@ -1,4 +1,5 @@
-"""Benchmark: lockstep speed and realtime timing of the main job (configs/two_link_sim.toml).
+"""Benchmark: lockstep speed and realtime timing of the 2-link arm at 1 kHz under PD
+(configs/two_link_pd.toml) and under the main job's Slotine-Li law (configs/two_link_sim.toml).
 
     python bench/bench.py            # 10 s lockstep + 10 s realtime, full logging
     python bench/bench.py --quick    # 2 s each
@@ -27,15 +28,15 @@ def _p(x, q):
     return float(np.percentile(x, q))
 
 
-def bench(clock: str, duration_s: float, out: Path) -> dict:
-    cfg = with_overrides(load_config(ROOT / "configs" / "two_link_sim.toml"), clock, duration_s)
+def bench(config: str, clock: str, duration_s: float, out: Path) -> dict:
+    cfg = with_overrides(load_config(ROOT / "configs" / config), clock, duration_s)
     res = run(cfg, out)
     tim = read_log(res.log_path, topics=("/timing",)).topics["/timing"]
     phases = {k: tim[k] for k in ("read_us", "control_us", "write_us", "log_us")}
     per_tick_wall_us = res.wall_s / res.loop.ticks * 1e6
     accounted = sum(np.mean(v) for v in phases.values())
     return {
-        "clock": clock, "ticks": res.loop.ticks, "wall_s": res.wall_s,
+        "config": config, "clock": clock, "ticks": res.loop.ticks, "wall_s": res.wall_s,
         "speed": res.loop.ticks * cfg.loop.period_s / res.wall_s,
         "tick_us": per_tick_wall_us,
         "phases": {k: (float(np.median(v)), _p(v, 99)) for k, v in phases.items()},
@@ -69,20 +70,21 @@ def main() -> None:
     args = ap.parse_args()
     d = 2.0 if args.quick else 10.0
     with tempfile.TemporaryDirectory() as tmp:
-        results = [bench("lockstep", d, Path(tmp) / "ls.mcap"), bench("realtime", d, Path(tmp) / "rt.mcap")]
+        results = [bench(config, clock, d, Path(tmp) / f"{clock}-{config}.mcap")
+                   for config in ("two_link_pd.toml", "two_link_sim.toml") for clock in ("lockstep", "realtime")]
     floor = machine_floor(d)
     print(f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}, "
           f"{time.strftime('%Y-%m-%d')}; 2-link arm, 1 kHz, 2 MIT joints on python-can 'virtual', every tick logged\n")
-    print("| clock | ticks | wall [s] | x real time | tick [us] | read p50/p99 | control p50/p99 | write p50/p99 "
-          "| log p50/p99 | plant [us] | lateness p50/p99/max [us] | overruns | dropped |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| config | clock | ticks | wall [s] | x real time | tick [us] | read p50/p99 | control p50/p99 "
+          "| write p50/p99 | log p50/p99 | plant [us] | lateness p50/p99/max [us] | overruns | dropped |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         ph = " | ".join(f"{a:.1f} / {b:.1f}" for a, b in r["phases"].values())
         plant = f"{r['plant_us']:.1f}" if r["plant_us"] is not None else "(own thread)"
         la = "/".join(f"{x:.0f}" for x in r["lateness"])
-        print(f"| {r['clock']} | {r['ticks']} | {r['wall_s']:.2f} | {r['speed']:.1f} | {r['tick_us']:.1f} | {ph} "
+        print(f"| `{r['config']}` | {r['clock']} | {r['ticks']} | {r['wall_s']:.2f} | {r['speed']:.1f} | {r['tick_us']:.1f} | {ph} "
               f"| {plant} | {la} | {r['overrun_pct']:.2f}% | {r['dropped']} |")
-    print(f"| bare sleep+spin loop, no work (machine floor) | {int(d * 1000)} | | | | | | | | | "
+    print(f"| bare sleep+spin loop, no work | (machine floor) | {int(d * 1000)} | | | | | | | | | "
           f"{floor[0]:.0f}/{floor[1]:.0f}/{floor[2]:.0f} | {floor[3]:.2f}% (> 1 period late) | |")
 
 

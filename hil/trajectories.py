@@ -36,10 +36,6 @@ class Trajectory(ABC):
     def sample(self, t_s: float) -> Reference:
         """The reference at time ``t_s`` [s] of the run."""
 
-    def largest_step_rad(self) -> float | None:
-        """For set-point moves, the largest commanded change of any joint; else None."""
-        return None
-
 
 class Step(Trajectory):
     """q_d = initial_rad before at_s, target_rad from at_s on."""
@@ -54,9 +50,6 @@ class Step(Trajectory):
 
     def sample(self, t_s: float) -> Reference:
         return Reference(self.target if t_s >= self.at_s else self.initial, self._zero, self._zero)
-
-    def largest_step_rad(self) -> float:
-        return float(np.max(np.abs(self.target - self.initial)))
 
 
 class OneMinusCos(Trajectory):
@@ -106,9 +99,6 @@ class MinJerk(Trajectory):
         ds = 30.0 * tau**2 * (1.0 - tau) ** 2 / self.T
         dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / self.T**2
         return Reference(self.start + s * self.delta, ds * self.delta, dds * self.delta)
-
-    def largest_step_rad(self) -> float:
-        return float(np.max(np.abs(self.delta)))
 
 
 class Point(Trajectory):
@@ -194,9 +184,6 @@ class ForceProfile(Trajectory):
     def sample(self, t_s: float) -> Reference:
         f, fd, fdd = self.force(t_s)
         return Reference(np.array([f]), np.array([fd]), np.array([fdd]))
-
-    def largest_step_rad(self) -> float:
-        return abs(self.df)
 
 
 class WallSlide(Trajectory):
