@@ -20,15 +20,15 @@ class LoopResult:
 
 
 class ControllerFault(Exception):
-    """The controller produced a non-finite torque; the loop stopped safely."""
+    """The controller raised or produced a non-finite torque; the loop stopped safely."""
 
 
 def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, controller: Controller,
-             safety: TorqueClamp, log: McapLog, progress=None, inbox=None) -> LoopResult:
-    """Run ``n_ticks`` ticks. Exceptions propagate after the tick is logged; the
-    caller stops the drivers (see :func:`hil.runner.run`). ``inbox`` (a deque of
-    event kinds, filled by whoever logs world events) is handed to the controller."""
-    res = LoopResult()
+             safety: TorqueClamp, log: McapLog, res: LoopResult, progress=None, inbox=None) -> LoopResult:
+    """Run ``n_ticks`` ticks, counting them in ``res`` (so the count survives an
+    exception). Exceptions propagate; the caller stops the drivers (see
+    :func:`hil.runner.run`). ``inbox`` (a deque of event kinds, filled by whoever
+    logs world events) is handed to the controller."""
     us = 1e6
     log_us = 0.0
     for k in range(n_ticks):
@@ -37,9 +37,13 @@ def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, con
         state = arm.read()
         t1 = time.perf_counter()
         ref = trajectory.sample(t_k)
-        while inbox:
-            controller.notify(inbox.popleft())
-        out = controller.update(state, ref)
+        try:
+            while inbox:
+                controller.notify(inbox.popleft())
+            out = controller.update(state, ref)
+        except Exception as e:  # a controller bug is a fault like any other: stop safely
+            log.event(t_k, "controller_fault", f"{type(e).__name__}: {e}")
+            raise ControllerFault(f"controller raised {type(e).__name__} at t = {t_k:.6f} s: {e}") from e
         cmd = safety.apply(out.tau)
         t2 = time.perf_counter()
         arm.write(cmd.tau_nm)

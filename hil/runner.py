@@ -73,7 +73,7 @@ class Progress:
 
     def __init__(self, n_ticks: int, period_s: float, every_s: float = 2.0, stream=sys.stderr):
         self.n, self.period, self.every, self.stream = n_ticks, period_s, every_s, stream
-        self.t0 = self.next = time.monotonic() + every_s
+        self.next = time.monotonic() + every_s
 
     def __call__(self, k: int) -> None:
         if k % 256 == 0 and (now := time.monotonic()) >= self.next:
@@ -117,7 +117,7 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
         stack.callback(arm.stop)
         if not lockstep:
             stack.enter_context(_realtime_process(cfg.loop.realtime_priority))
-        result = LoopResult(stop_reason="not started")
+        result = LoopResult()
         wall0 = time.perf_counter()
         try:
             arm.enable(clock)
@@ -125,9 +125,8 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
             log.event(0.0, "start", f"{cfg.controller_kind} on {len(cfg.joints)} joints, "
                                     f"{cfg.loop.rate_hz:g} Hz {cfg.loop.clock}")
             with _stop_on_sigterm():
-                result = run_loop(cfg.loop.ticks, clock, arm, cfg.trajectory, controller,
-                                  TorqueClamp(cfg.torque_limits_nm), log,
-                                  Progress(cfg.loop.ticks, period) if progress else None, inbox)
+                run_loop(cfg.loop.ticks, clock, arm, cfg.trajectory, controller, TorqueClamp(cfg.torque_limits_nm),
+                         log, result, Progress(cfg.loop.ticks, period) if progress else None, inbox)
         except KeyboardInterrupt:
             result.stop_reason = "interrupted"
             log.event(result.ticks * period, "stop", "interrupted (SIGINT/SIGTERM); drivers stopped")

@@ -132,3 +132,30 @@ def test_pid_anti_windup_holds_the_integrator_while_saturated(tmp_path):
     assert np.max(q[:, 0]) - 0.5 < 0.1  # small overshoot after a long saturation
     m = analyze(res.log_path)
     assert all(j["settling_time_s"] is not None for j in m["joints"])
+
+
+def test_a_controller_that_raises_stops_safely(tmp_path):
+    from hil.controllers import CONTROLLERS
+    from hil.controllers.pd import PD
+    from hil.loop import ControllerFault
+
+    class Faulty(PD):
+        ticks = 0
+
+        def update(self, state, ref):
+            Faulty.ticks += 1
+            if Faulty.ticks > 100:
+                raise np.linalg.LinAlgError("Singular matrix")
+            return super().update(state, ref)
+
+    CONTROLLERS["faulty"] = Faulty
+    try:
+        cfg = load_config(CONFIGS / "two_link_pd.toml", ["controller.kind='faulty'"])
+        with pytest.raises(ControllerFault, match=r"controller raised LinAlgError at t = 0.100000 s: Singular"):
+            run(cfg, tmp_path / "fault.mcap")
+    finally:
+        del CONTROLLERS["faulty"]
+    m = analyze(tmp_path / "fault.mcap")  # the log was closed and indexed
+    assert m["ticks"] == 100
+    events = [(e["kind"], e["t_s"]) for e in m["events"]]
+    assert ("controller_fault", 0.1) in events and events[-1] == ("stop", 0.1)
