@@ -11,7 +11,7 @@ from pathlib import Path
 from firmware_bridge.transport import BusOpenError
 from hil.analysis import LogError, analyze
 from hil.arm import DriverTimeout
-from hil.config import ConfigError, load_config
+from hil.config import ConfigError, bus_load_of, load_config
 from hil.loop import ControllerFault
 
 
@@ -52,6 +52,10 @@ def cmd_run(args) -> int:
     from hil.runner import RunError, run, with_overrides
 
     cfg = with_overrides(load_config(args.config, args.set), args.clock, args.duration)
+    load = bus_load_of(cfg.bus, cfg.loop, cfg.joints, cfg.sensors)
+    print(f"bus {cfg.bus.interface}:{cfg.bus.channel}: {len(cfg.joints)} joints, {len(cfg.sensors)} sensors at "
+          f"{cfg.loop.rate_hz:g} Hz: {load.bits_per_tick * cfg.loop.rate_hz / 1e3:.0f} kbit/s worst case, "
+          f"{100 * load.load:.0f}% of {cfg.bus.bitrate / 1e6:g} Mbit/s", file=sys.stderr)
     try:
         result = run(cfg, Path(args.out) if args.out else None, progress=True)
     except KeyboardInterrupt:

@@ -20,7 +20,9 @@ from typing import Any
 import can
 import numpy as np
 
+from firmware_bridge.bus_budget import MAX_LOAD, BusLoad, bus_load, frame_bits
 from firmware_bridge.protocols import PROTOCOLS
+from firmware_bridge.protocols.force_sensor import ForceSensor
 from firmware_bridge.protocols.mit import KD_MAX, KP_MAX, MOTOR_MODELS, MitLimits
 from hil.controllers import CONTROLLERS, ControllerContext
 from hil.table import ConfigError, Table
@@ -201,8 +203,9 @@ def parse_config(raw: dict, source: Path) -> Config:
             if cid in taken:
                 raise st.error(key, f"CAN ID {cid:#x} is already used by {taken[cid]}")
             taken[cid] = f"sensor {s.name!r}"
-    plant = _plant(root.table("plant", required=True), n)
     bus = _bus(root.table("bus") or Table({}, "bus", str(source)))
+    _check_bus_budget(root, bus, loop, joints, sensors)
+    plant = _plant(root.table("plant", required=True), n)
     if plant.simulated and bus.interface != "virtual":
         raise root.error("bus.interface", f"a simulated plant runs on the 'virtual' interface, got {bus.interface!r}")
 
@@ -318,6 +321,25 @@ def _joint(t: Table) -> JointConfig:
                       t.number("command_timeout_s", 0.1, min=0.0))
     t.done()
     return cfg
+
+
+def bus_load_of(bus: BusConfig, loop: LoopConfig, joints: list[JointConfig], sensors: list[SensorConfig]) -> BusLoad:
+    frames = [d for j in joints for d in PROTOCOLS[j.protocol].frames_per_tick]
+    frames += [d for _ in sensors for d in ForceSensor.frames_per_tick]
+    return bus_load(frames, loop.rate_hz, bus.bitrate)
+
+
+def _check_bus_budget(root: Table, bus: BusConfig, loop: LoopConfig, joints, sensors) -> None:
+    """Refuse, before anything moves, a bus the loop would load beyond MAX_LOAD (worst case)."""
+    load = bus_load_of(bus, loop, joints, sensors)
+    if load.load <= MAX_LOAD:
+        return
+    per_joint = sum(frame_bits(d) for d in PROTOCOLS[joints[0].protocol].frames_per_tick)
+    fits = int(MAX_LOAD * bus.bitrate / loop.rate_hz // per_joint)
+    raise root.error("bus", f"{bus.interface}:{bus.channel}: {len(joints)} joints at {loop.rate_hz:g} Hz need "
+                            f"{load.bits_per_tick * loop.rate_hz / 1e6:.3g} Mbit/s worst case, {100 * load.load:.0f}% "
+                            f"of {bus.bitrate / 1e6:g} Mbit/s (limit {100 * MAX_LOAD:.0f}%): lower loop.rate_hz to "
+                            f"{load.max_rate_hz:.0f} Hz or less, put at most {fits} joints on this bus, or use CAN-FD")
 
 
 def _sensor(t: Table) -> SensorConfig:

@@ -27,6 +27,8 @@ class MotorDriver(ABC):
 
     #: arbitration IDs this driver's replies arrive on (used to route frames)
     reply_ids: frozenset[int]
+    #: data lengths of the frames one tick puts on the bus for this driver (command, reply)
+    frames_per_tick: tuple[int, ...]
 
     @abstractmethod
     def enable(self) -> list[can.Message]:

@@ -53,6 +53,8 @@ def unpack_reading(data: bytes, counts_per_n: float) -> ForceReading | None:
 class ForceSensor:
     """Host side of one force sensor node."""
 
+    frames_per_tick = (0, 8)  # the request and the reading
+
     def __init__(self, can_id: int, reply_id: int, counts_per_n: float = 100.0):
         self.can_id, self.reply_id, self.counts_per_n = can_id, reply_id, counts_per_n
         self.reply_ids = frozenset({reply_id})

@@ -158,6 +158,8 @@ class MitDriver(MotorDriver):
     """One MIT-mode driver at ``can_id``; replies arrive on ``master_id`` with
     the driver's ID in byte 0 (Mini-Cheetah / CubeMars convention)."""
 
+    frames_per_tick = (8, 8)  # the command and its (AK, 8-byte) reply
+
     def __init__(self, can_id: int, limits: MitLimits, master_id: int = 0):
         self.can_id = can_id
         self.limits = limits
