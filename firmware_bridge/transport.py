@@ -14,6 +14,10 @@ def open_can_bus(interface: str, channel: str | int, bitrate: int, **kwargs) -> 
         if interface == "virtual":
             # Own frames are not echoed back, as on a real adapter by default.
             return can.Bus(interface="virtual", channel=channel, receive_own_messages=False, **kwargs)
+        if interface == "slcan":
+            # A non-blocking serial port: with python-can's default 1 ms port timeout every
+            # poll of an empty adapter would block the loop for a millisecond.
+            kwargs.setdefault("timeout", 0)
         return can.Bus(interface=interface, channel=channel, bitrate=bitrate, **kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as e:
         cause = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__

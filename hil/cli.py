@@ -75,6 +75,36 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_sim(args) -> int:
+    """Serve the configured plant behind an SLCAN pty until interrupted."""
+    import os
+    import threading
+
+    from hil.runner import build_plant
+    from sim_plant.process import serve_on_pty
+
+    cfg = load_config(args.config, args.set)
+    if not cfg.plant.simulated:
+        raise ConfigError(f"{cfg.source}: plant.simulated: hil sim serves a simulated plant")
+    master, slave = os.openpty()
+    print(f"plant {cfg.plant.model} ({len(cfg.joints)} joints) behind an SLCAN adapter at {os.ttyname(slave)}; "
+          f"run the loop with --set bus.interface=slcan --set bus.channel={os.ttyname(slave)} "
+          f"--set plant.simulated=false; Ctrl-C stops", flush=True)
+    stop = threading.Event()
+    try:
+        serve_on_pty(lambda bus: _printing_events(build_plant(cfg, bus)), master, stop)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        os.close(slave)
+    return 0
+
+
+def _printing_events(plant):
+    plant.on_event = lambda t, kind, message: print(f"t = {t:.3f} s  {kind}: {message}", flush=True)
+    return plant
+
+
 def cmd_analyze(args) -> int:
     if args.tol is not None and not args.tol > 0:
         raise LogError(f"--tol: must be > 0, got {args.tol:g}")
@@ -94,6 +124,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
                    help="override a config value (TOML syntax), e.g. --set controller.kp=[50,30]")
     r.set_defaults(func=cmd_run)
+    s = sub.add_parser("sim", help="serve the simulated plant in real time behind an SLCAN pseudo-terminal")
+    s.add_argument("config", help="TOML config file")
+    s.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", help="override a config value")
+    s.set_defaults(func=cmd_sim)
     a = sub.add_parser("analyze", help="print the metrics of a log")
     a.add_argument("log", help="MCAP log written by hil run")
     a.add_argument("--window", help="START:END [s] of run time to analyse")

@@ -54,6 +54,7 @@ class LoopConfig:
 class PlantConfig:
     model: str
     simulated: bool
+    process: bool  # the simulated plant in its own process behind an SLCAN pty (realtime only)
     gravity: float  # m/s², along -y of the arm's plane; 0 for a horizontal arm
     links: list[Link]
     payload: Payload | None
@@ -206,8 +207,12 @@ def parse_config(raw: dict, source: Path) -> Config:
     bus = _bus(root.table("bus") or Table({}, "bus", str(source)))
     _check_bus_budget(root, bus, loop, joints, sensors)
     plant = _plant(root.table("plant", required=True), n)
-    if plant.simulated and bus.interface != "virtual":
-        raise root.error("bus.interface", f"a simulated plant runs on the 'virtual' interface, got {bus.interface!r}")
+    wanted = "slcan" if plant.process else "virtual"
+    if plant.simulated and bus.interface != wanted:
+        where = "in its own process sits behind an 'slcan' adapter" if plant.process else "runs on the 'virtual' interface"
+        raise root.error("bus.interface", f"a simulated plant {where}, got {bus.interface!r}")
+    if plant.process and loop.clock != "realtime":
+        raise root.error("loop.clock", "a plant process runs in real time: use clock = \"realtime\"")
 
     ct = root.table("controller", required=True)
     kind = ct.string("kind", choices=CONTROLLERS)
@@ -245,6 +250,9 @@ def _loop(t: Table) -> LoopConfig:
 def _plant(t: Table, n: int) -> PlantConfig:
     model = t.string("model", choices=MODELS)
     simulated = t.boolean("simulated", True)
+    process = t.boolean("process", False)
+    if process and not simulated:
+        raise t.error("process", "only a simulated plant can run as a process")
     gravity = t.number("gravity", 9.81, min=0.0)
     links = []
     link_tables = t.tables("links", required=True)
@@ -282,7 +290,7 @@ def _plant(t: Table, n: int) -> PlantConfig:
                           wt.number("stiffness_n_m", min=0.0, strict_min=True),
                           wt.number("damping_n_s_m", 0.0, min=0.0), wt.number("friction", 0.0, min=0.0)))
         wt.done()
-    cfg = PlantConfig(model, simulated, gravity, links, payload,
+    cfg = PlantConfig(model, simulated, process, gravity, links, payload,
                       t.per_joint("q0_rad", n, 0.0), t.per_joint("qd0_rad_s", n, 0.0), max_step,
                       t.number("feedback_delay_s", 0.0, min=0.0, max=1.0),
                       t.number("coulomb_velocity_rad_s", 0.01, min=0.0, strict_min=True), walls)

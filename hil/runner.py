@@ -29,6 +29,7 @@ from hil.log import McapLog
 from hil.loop import LoopResult, run_loop
 from hil.safety import TorqueClamp
 from sim_plant.drivers import SIM_DRIVERS
+from sim_plant.process import PlantProcess
 from sim_plant.sensors import SimForceSensor
 from sim_plant.server import PlantServer
 
@@ -90,30 +91,45 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
     lockstep = cfg.loop.clock == "lockstep"
     if lockstep and not cfg.plant.simulated:
         raise ConfigError(f"{cfg.source}: loop.clock: lockstep needs a simulated plant ([plant] simulated = true)")
-    model = cfg.model
+    if lockstep and cfg.plant.process:
+        raise ConfigError(f"{cfg.source}: loop.clock: a plant process runs in real time, not in lockstep")
     with contextlib.ExitStack() as stack:
-        bus = open_can_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
+        plant = plant_process = None
+        if cfg.plant.process:
+            plant_process = PlantProcess(lambda device_bus: build_plant(cfg, device_bus))
+            stack.callback(plant_process.close)
+            bus = open_can_bus("slcan", plant_process.port, cfg.bus.bitrate, sleep_after_open=0)
+        else:
+            bus = open_can_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
         stack.callback(bus.shutdown)
         drivers = [PROTOCOLS[j.protocol](j.can_id, j.limits, j.master_id) for j in cfg.joints]
         sensors = [ForceSensor(s.can_id, s.reply_id, s.counts_per_n) for s in cfg.sensors]
         arm = ArmIO(JointBus(bus, drivers, sensors), cfg.joint_names)
-        plant = _start_plant(cfg, model, stack) if cfg.plant.simulated else None
+        if cfg.plant.simulated and not cfg.plant.process:
+            plant_bus = can.Bus(interface="virtual", channel=cfg.bus.channel, receive_own_messages=False)
+            stack.callback(plant_bus.shutdown)
+            plant = build_plant(cfg, plant_bus)
         clock = LockstepClock(period, plant.step_to) if lockstep else RealtimeClock(period)
         controller = CONTROLLERS[cfg.controller_kind](cfg.controller_params, cfg.controller_context)
         log = McapLog(log_path, cfg.resolved, cfg.joint_names, controller.internals,
                       cfg.log.flush_interval_s, threaded=not lockstep, reference_space=cfg.trajectory.space)
         stack.callback(log.close)
         inbox = collections.deque()  # world events (a grasp) for the controller
-        if plant is not None:
-            plant.on_event = lambda t, kind, message: (log.event(t, kind, message), inbox.append(kind))
+
+        def world_event(t: float, kind: str, message: str) -> None:
+            log.event(t, kind, message)
+            inbox.append(kind)
+
+        if cfg.plant.simulated:
             log.metadata("hil.true_parameters", _true_parameters(cfg))
+        stop = threading.Event()
+        if plant is not None:
+            plant.on_event = world_event
             if not lockstep:
-                stop = threading.Event()
-                thread = threading.Thread(target=plant.serve_realtime, args=(stop,), name="sim-plant", daemon=True)
-                thread.start()
-                stack.callback(thread.join)
-                stack.callback(stop.set)
-        stack.callback(clock.settle, 0.0)  # let the drivers take the stop frames
+                _start_thread(stack, stop, plant.serve_realtime, stop)
+        elif plant_process is not None:
+            _start_thread(stack, stop, _forward_events, plant_process, world_event, stop)
+        stack.callback(clock.settle, 0.02)  # let the drivers take the stop frames
         stack.callback(arm.stop)
         if not lockstep:
             stack.enter_context(_realtime_process(cfg.loop.realtime_priority))
@@ -152,10 +168,23 @@ def _true_parameters(cfg: Config) -> dict[str, str]:
     return out
 
 
-def _start_plant(cfg: Config, model, stack: contextlib.ExitStack) -> PlantServer:
-    """The simulated arm and its drivers on their own handle to the virtual bus."""
-    plant_bus = can.Bus(interface="virtual", channel=cfg.bus.channel, receive_own_messages=False)
-    stack.callback(plant_bus.shutdown)
+def _start_thread(stack: contextlib.ExitStack, stop: threading.Event, target, *args) -> None:
+    """A daemon thread that ``stop`` ends; joined when the run unwinds."""
+    thread = threading.Thread(target=target, args=args, daemon=True)
+    thread.start()
+    stack.callback(thread.join)
+    stack.callback(stop.set)
+
+
+def _forward_events(plant_process: PlantProcess, world_event, stop: threading.Event) -> None:
+    while not stop.is_set():
+        for event in plant_process.drain_events(0.05):
+            world_event(*event)
+
+
+def build_plant(cfg: Config, plant_bus: can.BusABC) -> PlantServer:
+    """The simulated arm and its drivers and sensors, answering on ``plant_bus``."""
+    model = cfg.model
     drivers = [SIM_DRIVERS[j.protocol](j.can_id, j.limits, j.master_id, j.command_timeout_s) for j in cfg.joints]
     sensors = [SimForceSensor(s.can_id, s.reply_id, s.counts_per_n) for s in cfg.sensors]
     p = cfg.plant

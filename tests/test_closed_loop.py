@@ -159,3 +159,39 @@ def test_a_controller_that_raises_stops_safely(tmp_path):
     assert m["ticks"] == 100
     events = [(e["kind"], e["t_s"]) for e in m["events"]]
     assert ("controller_fault", 0.1) in events and events[-1] == ("stop", 0.1)
+
+
+def test_realtime_against_the_plant_process_over_slcan(tmp_path):
+    """The plant in its own process behind a pty speaking SLCAN; the host uses python-can's slcan."""
+    cfg = load_config(CONFIGS / "two_link_can_process.toml", ["loop.duration_s=2", "plant.payload.at_s=1.0"])
+    res = run(cfg, tmp_path / "proc.mcap")
+    m = analyze(res.log_path)
+    assert m["ticks"] == 2000 and m["clock"] == "realtime"
+    log = read_log(res.log_path)
+    age = log.topics["/joint_state"]["age_ticks"]
+    assert np.mean(age == 0) > 0.5 and np.max(age) < 100  # the child answered throughout
+    assert np.all(np.isfinite(log.topics["/joint_state"]["position_rad"]))
+    assert max(j["max_error_rad"] for j in m["joints"]) < 0.1  # it tracked, across processes
+    assert "payload_attach" in [e["kind"] for e in m["events"]]  # world events come back from the child
+
+
+def test_hil_sim_serves_a_plant_another_process_drives(tmp_path):
+    import subprocess
+    import sys
+    sim = subprocess.Popen([sys.executable, "-m", "hil.cli", "sim", str(CONFIGS / "two_link_pd.toml")],
+                           stdout=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        line = sim.stdout.readline()
+        port = line.split(" at ")[1].split(";")[0]
+        assert port.startswith("/dev/pts/")
+        r = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(CONFIGS / "two_link_pd.toml"),
+                            "--clock", "realtime", "--duration", "1", "--out", str(tmp_path / "r.mcap"),
+                            "--set", "bus.interface=slcan", "--set", f"bus.channel={port}",
+                            "--set", "plant.simulated=false"], capture_output=True, text=True, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        assert "1000 ticks" in r.stdout
+    finally:
+        sim.terminate()
+        sim.wait(5)
+    m = analyze(tmp_path / "r.mcap")
+    assert max(j["max_error_rad"] for j in m["joints"]) < 0.1
