@@ -1,5 +1,6 @@
 """Benchmark: lockstep speed and realtime timing of the 2-link arm at 1 kHz under PD
-(configs/two_link_pd.toml) and under the main job's Slotine-Li law (configs/two_link_sim.toml).
+(configs/two_link_pd.toml) and under the main job's Slotine-Li law (configs/two_link_sim.toml),
+and that law in real time against the plant process over SLCAN (configs/two_link_can_process.toml).
 
     python bench/bench.py            # 10 s lockstep + 10 s realtime, full logging
     python bench/bench.py --quick    # 2 s each
@@ -72,6 +73,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         results = [bench(config, clock, d, Path(tmp) / f"{clock}-{config}.mcap")
                    for config in ("two_link_pd.toml", "two_link_sim.toml") for clock in ("lockstep", "realtime")]
+        # the same law against the plant in its own process, over python-can's slcan on a pty
+        results.append(bench("two_link_can_process.toml", "realtime", d, Path(tmp) / "process.mcap"))
     floor = machine_floor(d)
     print(f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}, "
           f"{time.strftime('%Y-%m-%d')}; 2-link arm, 1 kHz, 2 MIT joints on python-can 'virtual', every tick logged\n")
@@ -80,7 +83,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         ph = " | ".join(f"{a:.1f} / {b:.1f}" for a, b in r["phases"].values())
-        plant = f"{r['plant_us']:.1f}" if r["plant_us"] is not None else "(own thread)"
+        plant = f"{r['plant_us']:.1f}" if r["plant_us"] is not None else (
+            "(own process)" if "process" in r["config"] else "(own thread)")
         la = "/".join(f"{x:.0f}" for x in r["lateness"])
         print(f"| `{r['config']}` | {r['clock']} | {r['ticks']} | {r['wall_s']:.2f} | {r['speed']:.1f} | {r['tick_us']:.1f} | {ph} "
               f"| {plant} | {la} | {r['overrun_pct']:.2f}% | {r['dropped']} |")
