@@ -163,8 +163,9 @@ def analyze(path: str | Path, window: str | None = None, tol_rad: float | None =
     tsel = (tim["t_s"] >= lo) & (tim["t_s"] <= hi)
     rate = float(log.config["loop"]["rate_hz"])
     lyapunov = None
-    if "V" in ctrl:  # the Lyapunov monitor: on a matched model V must not increase
-        V, tv = ctrl["V"][sel], ts
+    V = ctrl["V"] if "V" in ctrl else ctrl["V_motion"] + ctrl["V_force"] if "V_motion" in ctrl else None
+    if V is not None and V[sel].size:  # the Lyapunov monitor: on a matched model V must not increase
+        V, tv = V[sel], ts
         dV = np.diff(V)
         k = int(np.argmax(dV)) if dV.size else 0
         lyapunov = {"V_initial": float(V[0]), "V_final": float(V[-1]),

@@ -16,7 +16,9 @@ from hil.loop import ControllerFault
 
 
 def _fmt(x, spec: str) -> str:
-    return "-" if x is None else format(x, spec)
+    """``format(x, spec)``, or a dash as wide as the spec asks for when x is None."""
+    width = int(spec.split(".")[0]) if spec[:1].isdigit() else 0
+    return "-".rjust(width) if x is None else format(x, spec)
 
 
 def format_summary(m: dict) -> str:

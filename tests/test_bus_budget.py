@@ -36,5 +36,9 @@ def test_seven_mit_joints_at_1khz_on_one_classical_bus_are_refused(tmp_path):
 
 
 def test_the_shipped_configs_fit(tmp_path):
-    for path in CONFIGS.rglob("*.toml"):
-        load_config(path)  # raises if a bus is over budget
+    from hil.config import bus_load_of
+    paths = sorted(CONFIGS.rglob("*.toml"))
+    assert len(paths) >= 10
+    for path in paths:
+        cfg = load_config(path)
+        assert bus_load_of(cfg.bus, cfg.loop, cfg.joints, cfg.sensors).load <= 0.8, path
