@@ -13,6 +13,7 @@ from hil.analysis import LogError, analyze
 from hil.arm import DriverTimeout
 from hil.config import ConfigError, bus_load_of, load_config
 from hil.loop import ControllerFault
+from hil.safety import SafetyStop
 
 
 def _fmt(x, spec: str) -> str:
@@ -63,7 +64,7 @@ def cmd_run(args) -> int:
     except KeyboardInterrupt:
         print("hil: interrupted; drivers stopped, log closed", file=sys.stderr)
         return 130
-    except (DriverTimeout, ControllerFault, RunError) as e:
+    except (DriverTimeout, ControllerFault, RunError, SafetyStop) as e:
         print(f"hil: {e}; drivers stopped", file=sys.stderr)
         return 1
     m = analyze(result.log_path)

@@ -85,6 +85,8 @@ class JointConfig:
     torque_limit_nm: float
     master_id: int
     command_timeout_s: float  # the driver's own watchdog (simulated drivers use it)
+    position_min_rad: float  # hard limits: outside them the run stops (-inf, inf: none)
+    position_max_rad: float
 
 
 @dataclass(frozen=True)
@@ -94,6 +96,11 @@ class SensorConfig:
     can_id: int
     reply_id: int
     counts_per_n: float
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    stale_feedback_s: float  # a joint silent this long stops the run
 
 
 @dataclass(frozen=True)
@@ -114,6 +121,7 @@ class Config:
     controller_params: Any
     controller_context: ControllerContext
     trajectory: Trajectory
+    safety: SafetyConfig
     log: LogConfig
     resolved: dict  # every key as used, defaults filled in; stored in the log
 
@@ -231,9 +239,13 @@ def parse_config(raw: dict, source: Path) -> Config:
         raise tt.error("kind", f"{tkind!r} needs task-space kinematics, which model {plant.model!r} does not have")
     trajectory = TRAJECTORIES[tkind].parse(tt, n if space == "joint" else ctx.model.task_dims)
     tt.done()
+    st = root.table("safety") or Table({}, "safety", str(source))
+    safety = SafetyConfig(st.number("stale_feedback_s", 0.05, min=0.0, strict_min=True))
+    st.done()
     log = _log(root.table("log") or Table({}, "log", str(source)), source)
     root.done()
-    return Config(source, loop, plant, bus, joints, sensors, kind, params, ctx, trajectory, log, root.resolved)
+    return Config(source, loop, plant, bus, joints, sensors, kind, params, ctx, trajectory, safety, log,
+                  root.resolved)
 
 
 def _loop(t: Table) -> LoopConfig:
@@ -325,8 +337,13 @@ def _joint(t: Table) -> JointConfig:
     master_id = t.integer("master_id", 0, min=0, max=0x7FF)
     if master_id == can_id:
         raise t.error("master_id", f"equals can_id {can_id:#x}; replies would look like commands")
+    q_min = t.number("position_min_rad", None)
+    q_max = t.number("position_max_rad", None)
+    if q_min is not None and q_max is not None and not q_min < q_max:
+        raise t.error("position_max_rad", f"must be above position_min_rad ({q_min:g})")
     cfg = JointConfig(name, can_id, protocol, limits, torque_limit, master_id,
-                      t.number("command_timeout_s", 0.1, min=0.0))
+                      t.number("command_timeout_s", 0.1, min=0.0),
+                      -math.inf if q_min is None else q_min, math.inf if q_max is None else q_max)
     t.done()
     return cfg
 

@@ -8,7 +8,7 @@ from hil.arm import ArmIO
 from hil.clock import Clock
 from hil.controllers.base import Controller
 from hil.log import McapLog
-from hil.safety import TorqueClamp
+from hil.safety import SafetyLayer, SafetyStop
 from hil.trajectories import Trajectory
 
 
@@ -24,7 +24,7 @@ class ControllerFault(Exception):
 
 
 def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, controller: Controller,
-             safety: TorqueClamp, log: McapLog, res: LoopResult, progress=None, inbox=None) -> LoopResult:
+             safety: SafetyLayer, log: McapLog, res: LoopResult, progress=None, inbox=None) -> LoopResult:
     """Run ``n_ticks`` ticks, counting them in ``res`` (so the count survives an
     exception). Exceptions propagate; the caller stops the drivers (see
     :func:`hil.runner.run`). ``inbox`` (a deque of event kinds, filled by whoever
@@ -35,6 +35,9 @@ def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, con
         t_k = clock.wait_tick(k)
         t0 = time.perf_counter()
         state = arm.read()
+        if (fault := safety.check(state)) is not None:
+            log.event(t_k, "safety_stop", fault)
+            raise SafetyStop(f"safety stop at t = {t_k:.6f} s: {fault}")
         t1 = time.perf_counter()
         ref = trajectory.sample(t_k)
         try:

@@ -3,6 +3,7 @@ drivers are simulated (by configuration only)."""
 from __future__ import annotations
 
 import collections
+import math
 import contextlib
 import dataclasses
 import gc
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import can
+import numpy as np
 import orjson
 
 from firmware_bridge.joint_bus import JointBus
@@ -27,7 +29,7 @@ from hil.config import Config, ConfigError
 from hil.controllers import CONTROLLERS
 from hil.log import McapLog
 from hil.loop import LoopResult, run_loop
-from hil.safety import TorqueClamp
+from hil.safety import SafetyLayer
 from sim_plant.drivers import SIM_DRIVERS
 from sim_plant.process import PlantProcess
 from sim_plant.sensors import SimForceSensor
@@ -141,8 +143,8 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
             log.event(0.0, "start", f"{cfg.controller_kind} on {len(cfg.joints)} joints, "
                                     f"{cfg.loop.rate_hz:g} Hz {cfg.loop.clock}")
             with _stop_on_sigterm():
-                run_loop(cfg.loop.ticks, clock, arm, cfg.trajectory, controller, TorqueClamp(cfg.torque_limits_nm),
-                         log, result, Progress(cfg.loop.ticks, period) if progress else None, inbox)
+                run_loop(cfg.loop.ticks, clock, arm, cfg.trajectory, controller, safety_layer(cfg), log, result,
+                         Progress(cfg.loop.ticks, period) if progress else None, inbox)
         except KeyboardInterrupt:
             result.stop_reason = "interrupted"
             log.event(result.ticks * period, "stop", "interrupted (SIGINT/SIGTERM); drivers stopped")
@@ -154,6 +156,13 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
         log.event(result.ticks * period, "stop", f"completed {result.ticks} ticks")
         wall = time.perf_counter() - wall0
     return RunResult(log_path, result, wall, log.dropped_ticks)
+
+
+def safety_layer(cfg: Config) -> SafetyLayer:
+    return SafetyLayer(cfg.joint_names, cfg.torque_limits_nm,
+                       max(1, math.ceil(cfg.safety.stale_feedback_s * cfg.loop.rate_hz)),
+                       np.array([j.position_min_rad for j in cfg.joints]),
+                       np.array([j.position_max_rad for j in cfg.joints]))
 
 
 def _true_parameters(cfg: Config) -> dict[str, str]:

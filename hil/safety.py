@@ -1,13 +1,19 @@
 """The safety layer between every controller and every driver.
 
-This issue's layer clamps torque to each joint's limit and replaces any
-non-finite torque by zero (and reports it, so the loop can stop safely).
+Every tick, before the controller runs, :meth:`SafetyLayer.check` stops the run
+when feedback is stale (a joint silent for more than ``max_stale_ticks``) or a
+joint is outside its hard position limits; after the controller,
+:meth:`SafetyLayer.apply` clamps each torque to its joint's limit and replaces a
+non-finite torque by zero (and reports it, so the loop stops safely). Rate
+limits, soft limits and soft start are not here yet.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from hil.signals import JointState
 
 
 @dataclass(frozen=True, slots=True)
@@ -17,9 +23,31 @@ class SafeCommand:
     non_finite: bool  # the controller produced NaN or Inf
 
 
-class TorqueClamp:
-    def __init__(self, torque_limit_nm: np.ndarray):
+class SafetyStop(Exception):
+    """The safety layer stopped the run; ``str()`` says why, in one line."""
+
+
+class SafetyLayer:
+    def __init__(self, names: list[str], torque_limit_nm: np.ndarray, max_stale_ticks: int,
+                 position_min_rad: np.ndarray, position_max_rad: np.ndarray):
+        self.names = names
         self.limit = np.asarray(torque_limit_nm, dtype=float)
+        self.max_stale_ticks = max_stale_ticks
+        self.q_min, self.q_max = position_min_rad, position_max_rad
+
+    def check(self, state: JointState) -> str | None:
+        """Why the run must stop now, or None."""
+        stale = np.flatnonzero(state.age_ticks > self.max_stale_ticks)
+        if stale.size:
+            i = stale[0]
+            return (f"no feedback from joint {self.names[i]} for {state.age_ticks[i]} ticks "
+                    f"(limit {self.max_stale_ticks})")
+        outside = np.flatnonzero((state.q < self.q_min) | (state.q > self.q_max))
+        if outside.size:
+            i = outside[0]
+            return (f"joint {self.names[i]} at {state.q[i]:.4f} rad, outside its hard limits "
+                    f"[{self.q_min[i]:g}, {self.q_max[i]:g}] rad")
+        return None
 
     def apply(self, tau: np.ndarray) -> SafeCommand:
         finite = np.isfinite(tau)

@@ -195,3 +195,35 @@ def test_hil_sim_serves_a_plant_another_process_drives(tmp_path):
         sim.wait(5)
     m = analyze(tmp_path / "r.mcap")
     assert max(j["max_error_rad"] for j in m["joints"]) < 0.1
+
+
+def test_a_silent_driver_stops_the_run(tmp_path):
+    """The elbow's driver stops answering at 0.5 s; 50 ms later (stale_feedback_s) the run stops."""
+    from hil.safety import SafetyStop
+    from sim_plant.drivers import SIM_DRIVERS
+    from sim_plant.drivers.mit import SimMitDriver
+
+    class Mute(SimMitDriver):
+        def receive(self, msg, t, q, qd):
+            answered = super().receive(msg, t, q, qd)
+            return answered and not (self.can_id == 2 and t >= 0.5)
+
+    SIM_DRIVERS["mit"] = Mute
+    try:
+        with pytest.raises(SafetyStop, match=r"no feedback from joint elbow for 51 ticks \(limit 50\)"):
+            run(load_config(CONFIGS / "two_link_pd.toml"), tmp_path / "mute.mcap")
+    finally:
+        SIM_DRIVERS["mit"] = SimMitDriver
+    m = analyze(tmp_path / "mute.mcap")
+    stop = [e for e in m["events"] if e["kind"] == "safety_stop"]
+    assert len(stop) == 1 and stop[0]["t_s"] == pytest.approx(0.551)
+    assert m["ticks"] == 551 and m["events"][-1]["kind"] == "stop"
+
+
+def test_leaving_the_hard_position_limits_stops_the_run(tmp_path):
+    from hil.safety import SafetyStop
+    cfg = load_config(CONFIGS / "two_link_pd.toml", ["joints.1.position_max_rad=0.3"])  # elbow swings to 0.8
+    with pytest.raises(SafetyStop, match=r"joint elbow at 0\.30\d+ rad, outside its hard limits \[-inf, 0\.3\] rad"):
+        run(cfg, tmp_path / "lim.mcap")
+    q = read_log(tmp_path / "lim.mcap").topics["/joint_state"]["position_rad"]
+    assert np.all(q[:, 1] <= 0.3)  # every tick logged was inside; the stop came at the first outside
