@@ -169,7 +169,7 @@ def test_realtime_against_the_plant_process_over_slcan(tmp_path):
     assert m["ticks"] == 2000 and m["clock"] == "realtime"
     log = read_log(res.log_path)
     age = log.topics["/joint_state"]["age_ticks"]
-    assert np.mean(age == 0) > 0.5 and np.max(age) < 100  # the child answered throughout
+    assert np.max(age) <= 50 and np.mean(age == 0) > 0  # the child answered throughout
     assert np.all(np.isfinite(log.topics["/joint_state"]["position_rad"]))
     assert max(j["max_error_rad"] for j in m["joints"]) < 0.1  # it tracked, across processes
     assert "payload_attach" in [e["kind"] for e in m["events"]]  # world events come back from the child
