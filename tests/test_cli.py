@@ -84,3 +84,25 @@ def test_realtime_run_keeps_absolute_deadlines(tmp_path):
     assert np.mean(age == 0) > 0  # fresh replies did arrive (how many depends on the machine's load)
     err = log.topics["/joint_state"]["position_rad"] - log.topics["/reference"]["position_rad"]
     assert np.max(np.abs(err)) < 0.05
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_during_a_realtime_run_stops_safely_with_a_complete_log(tmp_path, sig):
+    import signal
+    import time
+    out = tmp_path / "sig.mcap"
+    p = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(CONFIGS / "two_link_pd.toml"), "--clock",
+                          "realtime", "--duration", "30", "--out", str(out)], cwd=tmp_path,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(2.5)
+    p.send_signal(getattr(signal, sig))
+    stdout, stderr = p.communicate(timeout=20)
+    assert p.returncode == 130, stderr
+    assert stderr.strip().splitlines()[-1] == "hil: interrupted; drivers stopped, log closed"
+    from mcap.reader import make_reader
+    with open(out, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.chunk_indexes  # finished: summary and index written
+    m = analyze(out)
+    assert 500 < m["ticks"] < 30000
+    assert m["events"][-1]["kind"] == "stop" and "interrupted" in m["events"][-1]["message"]
