@@ -9,7 +9,7 @@ from hil.signals import JointState
 
 
 class DriverTimeout(Exception):
-    """Some joints did not answer; ``str()`` names them."""
+    """Some joints did not answer, or answered with a fault; ``str()`` names them."""
 
 
 class ArmIO:
@@ -27,12 +27,16 @@ class ArmIO:
         self.age = np.zeros(n, dtype=np.int64)
         self.answered = np.zeros(n, dtype=bool)
         self.force = np.zeros(3 * len(joint_bus.sensors))
+        self.faults: list[str] = []
 
     def _take(self, replies) -> None:
         self.age += 1
         n = len(self.names)
+        self.faults = []
         for i, fb in enumerate(replies[:n]):
             if fb is not None:
+                if (fault := self.bus.drivers[i].fault(fb)) is not None:
+                    self.faults.append(f"driver fault on joint {self.names[i]}: {fault}")
                 self.q[i], self.qd[i], self.tau[i] = fb.position_rad, fb.velocity_rad_s, fb.torque_nm
                 self.age[i] = 0
                 self.answered[i] = True
@@ -43,8 +47,8 @@ class ArmIO:
     def enable(self, clock: Clock, timeout_s: float = 0.5) -> None:
         """Put every driver in torque mode and wait until each has answered.
 
-        Raises :class:`DriverTimeout` naming the silent joints; then no torque
-        has been commanded.
+        Raises :class:`DriverTimeout` naming the silent or faulted joints; then
+        no torque has been commanded.
         """
         self.bus.enable()
         self.bus.request_sensors()
@@ -53,6 +57,8 @@ class ArmIO:
             clock.settle(0.002)
             self._take(self.bus.poll())
             if self.answered.all():
+                if self.faults:
+                    raise DriverTimeout(f"refusing to start: {'; '.join(self.faults)}")
                 self.age[:] = -1  # the enable replies are tick 0's feedback: age 0 at the first read
                 return
             waited += 0.002
@@ -62,7 +68,8 @@ class ArmIO:
 
     def read(self) -> JointState:
         self._take(self.bus.poll())
-        return JointState(self.q.copy(), self.qd.copy(), self.tau.copy(), self.age.copy(), self.force.copy())
+        return JointState(self.q.copy(), self.qd.copy(), self.tau.copy(), self.age.copy(), self.force.copy(),
+                          tuple(self.faults))
 
     def write(self, tau_nm: np.ndarray) -> None:
         """Send the torques, then ask the sensors for the next tick's readings."""

@@ -1,7 +1,7 @@
 """The safety layer between every controller and every driver.
 
 Every tick, before the controller runs, :meth:`SafetyLayer.check` stops the run
-when feedback is stale (a joint silent for more than ``max_stale_ticks``) or a
+when a driver reports a fault, when feedback is stale (a joint silent for more than ``max_stale_ticks``) or a
 joint is outside its hard position limits; after the controller,
 :meth:`SafetyLayer.apply` clamps each torque to its joint's limit and replaces a
 non-finite torque by zero (and reports it, so the loop stops safely). Rate
@@ -37,6 +37,8 @@ class SafetyLayer:
 
     def check(self, state: JointState) -> str | None:
         """Why the run must stop now, or None."""
+        if state.faults:
+            return state.faults[0]
         stale = np.flatnonzero(state.age_ticks > self.max_stale_ticks)
         if stale.size:
             i = stale[0]

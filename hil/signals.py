@@ -20,6 +20,7 @@ class JointState:
     tau_meas: np.ndarray
     age_ticks: np.ndarray
     force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    faults: tuple[str, ...] = ()  # faults the drivers reported in this tick's replies
 
 
 @dataclass(frozen=True, slots=True)

@@ -227,3 +227,26 @@ def test_leaving_the_hard_position_limits_stops_the_run(tmp_path):
         run(cfg, tmp_path / "lim.mcap")
     q = read_log(tmp_path / "lim.mcap").topics["/joint_state"]["position_rad"]
     assert np.all(q[:, 1] <= 0.3)  # every tick logged was inside; the stop came at the first outside
+
+
+def test_a_driver_fault_stops_the_run(tmp_path):
+    """A Damiao driver reporting over-current at 0.3 s stops the run on that tick's reply."""
+    from hil.safety import SafetyStop
+    from sim_plant.drivers import SIM_DRIVERS
+    from sim_plant.drivers.damiao import SimDamiaoDriver
+
+    class Overcurrent(SimDamiaoDriver):
+        def receive(self, msg, t, q, qd):
+            if self.can_id == 2 and t >= 0.3:
+                self.fault_status = 0xA
+            return super().receive(msg, t, q, qd)
+
+    SIM_DRIVERS["damiao"] = Overcurrent
+    try:
+        with pytest.raises(SafetyStop, match=r"driver fault on joint elbow: over-current \(Damiao status 0xA\)"):
+            run(load_config(CONFIGS / "two_link_horizontal.toml"), tmp_path / "oc.mcap")
+    finally:
+        SIM_DRIVERS["damiao"] = SimDamiaoDriver
+    m = analyze(tmp_path / "oc.mcap")
+    assert m["ticks"] == 151  # 500 Hz: ticks 0..150 logged; the reply to tick 150 (t = 0.3 s) stops tick 151
+    assert [e["kind"] for e in m["events"]][-2:] == ["safety_stop", "stop"]

@@ -126,3 +126,26 @@ def test_set_zero_shifts_reported_position():
     sim.receive(can.Message(arbitration_id=1, data=SET_ZERO), 0.0, 0.7, 0.0)
     _, fb = unpack_reply(sim.reply(1.0, 0.0, 0.0).data, AK70)
     assert fb.position_rad == pytest.approx(0.3, abs=25 / 65535)
+
+
+def test_damiao_reply_frames_and_faults():
+    from firmware_bridge.protocols.damiao import DamiaoDriver, pack_dm_reply, unpack_dm_reply
+    dm = MOTOR_MODELS["DM4310"]  # ±12.5 rad, ±30 rad/s, ±10 N·m
+    frame = pack_dm_reply(0x12, 0x1, Feedback(0.0, 0.0, 0.0, 40.0), dm, 35.0)
+    assert frame.hex().upper() == "127FFF7FF7FF2823"  # status 1 | id nibble 2, then MIT fields, 40 °C, 35 °C
+    nibble, fb = unpack_dm_reply(bytes.fromhex("A2FFFF000FFF2823"), dm)
+    assert nibble == 2 and (fb.position_rad, fb.velocity_rad_s, fb.torque_nm) == (12.5, -30.0, 10.0)
+    assert fb.error_code == 0xA and fb.temperature_c == 40.0
+    d = DamiaoDriver(0x12, dm, master_id=0x11)
+    assert d.fault(fb) == "over-current (Damiao status 0xA)"
+    assert d.fault(unpack_dm_reply(bytes.fromhex("127FFF7FF7FF2823"), dm)[1]) is None
+    ok = can.Message(arbitration_id=0x11, data=bytes.fromhex("127FFF7FF7FF2823"), is_extended_id=False)
+    assert d.parse(ok) is not None
+    assert DamiaoDriver(0x13, dm, master_id=0x11).parse(ok) is None  # another driver's nibble
+    assert d.parse(can.Message(arbitration_id=0x12, data=ok.data, is_extended_id=False)) is None  # wrong ID
+
+
+def test_ak_error_byte_is_a_fault():
+    d = MitDriver(1, AK70)
+    assert d.fault(Feedback(0, 0, 0, 30.0, 0)) is None
+    assert d.fault(Feedback(0, 0, 0, 30.0, 3)) == "driver error code 3"

@@ -4,9 +4,10 @@ A user adds a protocol by subclassing :class:`MotorDriver` and calling
 :func:`register_protocol` before the config is loaded.
 """
 from firmware_bridge.protocols.base import Feedback, MotorDriver
+from firmware_bridge.protocols.damiao import DamiaoDriver
 from firmware_bridge.protocols.mit import MitDriver
 
-PROTOCOLS: dict[str, type[MotorDriver]] = {"mit": MitDriver}
+PROTOCOLS: dict[str, type[MotorDriver]] = {"mit": MitDriver, "damiao": DamiaoDriver}
 
 
 def register_protocol(name: str, cls: type[MotorDriver]) -> None:

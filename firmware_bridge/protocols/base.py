@@ -49,3 +49,7 @@ class MotorDriver(ABC):
     @abstractmethod
     def parse(self, msg: can.Message) -> Feedback | None:
         """Decode ``msg`` if it is a well-formed reply from this driver, else ``None``."""
+
+    def fault(self, fb: Feedback) -> str | None:
+        """What the fault this reply reports is, or None if the driver reports none."""
+        return None

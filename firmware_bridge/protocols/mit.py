@@ -189,3 +189,7 @@ class MitDriver(MotorDriver):
         if decoded is None or decoded[0] != self.can_id:
             return None
         return decoded[1]
+
+    def fault(self, fb: Feedback) -> str | None:
+        # AK firmware's error byte: 0 is no fault; the meaning of the others varies with firmware.
+        return None if fb.error_code == 0 else f"driver error code {fb.error_code}"

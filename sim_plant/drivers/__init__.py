@@ -1,8 +1,9 @@
 """Simulated motor drivers, one module per protocol, discovered from a registry."""
 from sim_plant.drivers.base import SimDriver
+from sim_plant.drivers.damiao import SimDamiaoDriver
 from sim_plant.drivers.mit import SimMitDriver
 
-SIM_DRIVERS: dict[str, type[SimDriver]] = {"mit": SimMitDriver}
+SIM_DRIVERS: dict[str, type[SimDriver]] = {"mit": SimMitDriver, "damiao": SimDamiaoDriver}
 
 
 def register_sim_driver(protocol: str, cls: type[SimDriver]) -> None:

@@ -1,0 +1,22 @@
+"""Simulated Damiao DM-series driver: the MIT-mode behaviour with Damiao's reply
+(status nibble 1 enabled / 0 disabled, or ``fault_status`` once set)."""
+from __future__ import annotations
+
+import can
+
+from firmware_bridge.protocols.base import Feedback
+from firmware_bridge.protocols.damiao import pack_dm_reply
+from sim_plant.drivers.mit import SimMitDriver
+
+
+class SimDamiaoDriver(SimMitDriver):
+    fault_status = 0  # a fault nibble (8..E) makes the driver report it and drop torque
+
+    def torque(self, t: float, q: float, qd: float) -> float:
+        return 0.0 if self.fault_status else super().torque(t, q, qd)
+
+    def reply(self, q: float, qd: float, torque_nm: float) -> can.Message:
+        status = self.fault_status or (1 if self.enabled else 0)
+        fb = Feedback(q - self.zero_offset_rad, qd, torque_nm, self.temperature_c, status)
+        return can.Message(arbitration_id=self.master_id, is_extended_id=False,
+                           data=pack_dm_reply(self.can_id, status, fb, self.limits, self.temperature_c))
