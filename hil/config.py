@@ -101,6 +101,8 @@ class SensorConfig:
 @dataclass(frozen=True)
 class SafetyConfig:
     stale_feedback_s: float  # a joint silent this long stops the run
+    soft_start_s: float  # torque limits ramp in from zero over this time (0: off)
+    torque_rate_limit_nm_s: float | None  # largest change of a torque per second (None: off)
 
 
 @dataclass(frozen=True)
@@ -240,7 +242,9 @@ def parse_config(raw: dict, source: Path) -> Config:
     trajectory = TRAJECTORIES[tkind].parse(tt, n if space == "joint" else ctx.model.task_dims)
     tt.done()
     st = root.table("safety") or Table({}, "safety", str(source))
-    safety = SafetyConfig(st.number("stale_feedback_s", 0.05, min=0.0, strict_min=True))
+    safety = SafetyConfig(st.number("stale_feedback_s", 0.05, min=0.0, strict_min=True),
+                          st.number("soft_start_s", 0.0, min=0.0),
+                          st.number("torque_rate_limit_nm_s", None, min=0.0, strict_min=True))
     st.done()
     log = _log(root.table("log") or Table({}, "log", str(source)), source)
     root.done()

@@ -47,7 +47,7 @@ def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, con
         except Exception as e:  # a controller bug is a fault like any other: stop safely
             log.event(t_k, "controller_fault", f"{type(e).__name__}: {e}")
             raise ControllerFault(f"controller raised {type(e).__name__} at t = {t_k:.6f} s: {e}") from e
-        cmd = safety.apply(out.tau)
+        cmd = safety.apply(out.tau, t_k)
         t2 = time.perf_counter()
         arm.write(cmd.tau_nm)
         t3 = time.perf_counter()

@@ -162,7 +162,8 @@ def safety_layer(cfg: Config) -> SafetyLayer:
     return SafetyLayer(cfg.joint_names, cfg.torque_limits_nm,
                        max(1, math.ceil(cfg.safety.stale_feedback_s * cfg.loop.rate_hz)),
                        np.array([j.position_min_rad for j in cfg.joints]),
-                       np.array([j.position_max_rad for j in cfg.joints]))
+                       np.array([j.position_max_rad for j in cfg.joints]), cfg.loop.period_s,
+                       cfg.safety.soft_start_s, cfg.safety.torque_rate_limit_nm_s)
 
 
 def _true_parameters(cfg: Config) -> dict[str, str]:

@@ -250,3 +250,17 @@ def test_a_driver_fault_stops_the_run(tmp_path):
     m = analyze(tmp_path / "oc.mcap")
     assert m["ticks"] == 151  # 500 Hz: ticks 0..150 logged; the reply to tick 150 (t = 0.3 s) stops tick 151
     assert [e["kind"] for e in m["events"]][-2:] == ["safety_stop", "stop"]
+
+
+def test_soft_start_and_torque_rate_limit(tmp_path):
+    over = ["loop.duration_s=1", "controller.kp=[400, 400]", "trajectory={kind='step', target_rad=[0.0, 1.0]}"]
+    soft = read_log(_run(tmp_path, "soft", over + ["safety.soft_start_s=0.5"]).log_path).topics["/command"]
+    t = np.arange(1000) * 1e-3
+    ramp = np.minimum(t / 0.5, 1.0)[:, None] * np.array([12.0, 6.0])
+    assert np.all(np.abs(soft["torque_nm"]) <= ramp + 1e-12)
+    assert np.any(np.isclose(np.abs(soft["torque_nm"][100:500]), ramp[100:500]))  # the ramp is what binds
+    rate = read_log(_run(tmp_path, "rate", over + ["safety.torque_rate_limit_nm_s=20"]).log_path).topics["/command"]
+    steps = np.diff(np.vstack([np.zeros(2), rate["torque_nm"]]), axis=0)
+    assert np.max(np.abs(steps)) <= 20 * 1e-3 + 1e-12
+    assert np.isclose(np.max(np.abs(steps)), 0.02)  # and it did bind
+    assert rate["clamped"][:10].all()
