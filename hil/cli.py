@@ -78,6 +78,26 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_scan(args) -> int:
+    from hil.runner import scan
+
+    cfg = load_config(args.config, args.set)
+    entries = scan(cfg, args.timeout)
+    print(f"{'joint':<12}{'CAN ID':>8}  {'answer':<8}{'position [rad]':>15}{'temp [°C]':>11}  limits  fault")
+    for e in entries:
+        pos = "-" if e.position_rad is None else f"{e.position_rad:.4f}"
+        temp = "-" if e.temperature_c is None else f"{e.temperature_c:.0f}"
+        lim = "-" if e.within_limits is None else ("ok" if e.within_limits else "OUTSIDE")
+        print(f"{e.name:<12}{e.can_id:>#8x}  {'yes' if e.answered else 'NO':<8}{pos:>15}{temp:>11}  "
+              f"{lim:<7} {e.fault or '-'}")
+    bad = [e for e in entries if not e.answered or e.fault or e.within_limits is False]
+    if bad:
+        print(f"hil: {len(bad)} of {len(entries)} joints not ready: "
+              f"{', '.join(e.name for e in bad)}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def cmd_sim(args) -> int:
     """Serve the configured plant behind an SLCAN pty until interrupted."""
     import os
@@ -127,6 +147,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
                    help="override a config value (TOML syntax), e.g. --set controller.kp=[50,30]")
     r.set_defaults(func=cmd_run)
+    c = sub.add_parser("scan", help="ask every configured driver for its state (torque stays off)")
+    c.add_argument("config", help="TOML config file")
+    c.add_argument("--timeout", type=float, default=0.5, help="how long to wait for answers [s]")
+    c.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", help="override a config value")
+    c.set_defaults(func=cmd_scan)
     s = sub.add_parser("sim", help="serve the simulated plant in real time behind an SLCAN pseudo-terminal")
     s.add_argument("config", help="TOML config file")
     s.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", help="override a config value")

@@ -158,6 +158,59 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
     return RunResult(log_path, result, wall, log.dropped_ticks)
 
 
+@dataclass
+class ScanEntry:
+    name: str
+    can_id: int
+    answered: bool
+    position_rad: float | None = None
+    temperature_c: float | None = None
+    fault: str | None = None
+    within_limits: bool | None = None
+
+
+def scan(cfg: Config, timeout_s: float = 0.5) -> list[ScanEntry]:
+    """Ask every configured driver for its state without enabling torque.
+
+    MIT-mode drivers answer every special frame, so each gets the exit-motor-mode
+    frame (torque off, the safe one to send to a driver in any state) and its
+    answer is read. A simulated plant is served for the purpose, as in ``run``.
+    """
+    with contextlib.ExitStack() as stack:
+        plant = None
+        if cfg.plant.process:
+            plant_process = PlantProcess(lambda device_bus: build_plant(cfg, device_bus))
+            stack.callback(plant_process.close)
+            bus = open_can_bus("slcan", plant_process.port, cfg.bus.bitrate, sleep_after_open=0)
+        else:
+            bus = open_can_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
+        stack.callback(bus.shutdown)
+        if cfg.plant.simulated and not cfg.plant.process:
+            plant_bus = can.Bus(interface="virtual", channel=cfg.bus.channel, receive_own_messages=False)
+            stack.callback(plant_bus.shutdown)
+            plant = build_plant(cfg, plant_bus)
+        drivers = [PROTOCOLS[j.protocol](j.can_id, j.limits, j.master_id) for j in cfg.joints]
+        joint_bus = JointBus(bus, drivers)
+        joint_bus.disable()
+        latest = [None] * len(drivers)
+        deadline = time.perf_counter() + timeout_s
+        while time.perf_counter() < deadline and any(fb is None for fb in latest):
+            if plant is not None:
+                plant.step_to(plant.t)  # the in-process plant answers now
+            else:
+                time.sleep(0.002)
+            for i, fb in enumerate(joint_bus.poll()[:len(drivers)]):
+                latest[i] = fb or latest[i]
+    out = []
+    for j, d, fb in zip(cfg.joints, drivers, latest):
+        if fb is None:
+            out.append(ScanEntry(j.name, j.can_id, False))
+        else:
+            out.append(ScanEntry(j.name, j.can_id, True, fb.position_rad, fb.temperature_c, d.fault(fb),
+                                 j.position_min_rad <= fb.position_rad <= j.position_max_rad))
+    return out
+
+
 def safety_layer(cfg: Config) -> SafetyLayer:
     return SafetyLayer(cfg.joint_names, cfg.torque_limits_nm,
                        max(1, math.ceil(cfg.safety.stale_feedback_s * cfg.loop.rate_hz)),

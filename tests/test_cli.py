@@ -106,3 +106,32 @@ def test_a_signal_during_a_realtime_run_stops_safely_with_a_complete_log(tmp_pat
     m = analyze(out)
     assert 500 < m["ticks"] < 30000
     assert m["events"][-1]["kind"] == "stop" and "interrupted" in m["events"][-1]["message"]
+
+
+def test_scan_reports_every_driver_without_enabling_torque(tmp_path):
+    r = _hil("scan", str(CONFIGS / "two_link_pd.toml"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    rows = r.stdout.splitlines()[1:]
+    assert [row.split()[:3] for row in rows] == [["shoulder", "0x1", "yes"], ["elbow", "0x2", "yes"]]
+    assert rows[0].split()[3] == "-1.5711"  # the hanging shoulder, as the config's q0
+    r = _hil("scan", str(CONFIGS / "two_link_pd.toml"), "--set", "joints.1.position_max_rad=-0.5", cwd=tmp_path)
+    assert r.returncode == 1 and "OUTSIDE" in r.stdout
+    assert r.stderr.strip() == "hil: 1 of 2 joints not ready: elbow"
+
+
+def test_scan_names_a_silent_driver(tmp_path):
+    from hil.runner import scan
+    from sim_plant.drivers import SIM_DRIVERS
+    from sim_plant.drivers.mit import SimMitDriver
+
+    class Silent(SimMitDriver):
+        def receive(self, msg, t, q, qd):
+            return super().receive(msg, t, q, qd) and self.can_id != 2
+
+    SIM_DRIVERS["mit"] = Silent
+    try:
+        entries = scan(load_config(CONFIGS / "two_link_pd.toml"), timeout_s=0.1)
+    finally:
+        SIM_DRIVERS["mit"] = SimMitDriver
+    assert [(e.name, e.answered) for e in entries] == [("shoulder", True), ("elbow", False)]
+    assert entries[1].position_rad is None
