@@ -128,6 +128,19 @@ def _printing_events(plant):
     return plant
 
 
+def cmd_config(args) -> int:
+    """Print the resolved config stored in a log, as TOML that ``hil run`` accepts."""
+    from hil.analysis import read_log
+    from hil.toml_out import dumps
+
+    config = dict(read_log(args.log, topics=()).config)
+    # without its log path, so that running it again cannot overwrite this log
+    config["log"] = {k: v for k, v in config.get("log", {}).items() if k != "path"}
+    print(f"# the resolved config of {args.log}")
+    print(dumps(config), end="")
+    return 0
+
+
 def cmd_analyze(args) -> int:
     if args.tol is not None and not args.tol > 0:
         raise LogError(f"--tol: must be > 0, got {args.tol:g}")
@@ -156,6 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("config", help="TOML config file")
     s.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", help="override a config value")
     s.set_defaults(func=cmd_sim)
+    g = sub.add_parser("config", help="print the resolved config a log was run with, as TOML")
+    g.add_argument("log", help="MCAP log written by hil run")
+    g.set_defaults(func=cmd_config)
     a = sub.add_parser("analyze", help="print the metrics of a log")
     a.add_argument("log", help="MCAP log written by hil run")
     a.add_argument("--window", help="START:END [s] of run time to analyse")

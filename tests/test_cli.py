@@ -135,3 +135,27 @@ def test_scan_names_a_silent_driver(tmp_path):
         SIM_DRIVERS["mit"] = SimMitDriver
     assert [(e.name, e.answered) for e in entries] == [("shoulder", True), ("elbow", False)]
     assert entries[1].position_rad is None
+
+
+@pytest.mark.parametrize("config", ["two_link_hybrid.toml", "two_link_sim.toml", "paper/fig14_pid_mrac.toml"])
+def test_a_run_is_reproduced_from_its_log_alone(tmp_path, config):
+    """hil config LOG writes the stored config; running it gives byte-identical states and commands."""
+    from mcap.reader import make_reader
+    first = tmp_path / "first.mcap"
+    r = _hil("run", str(CONFIGS / config), "--duration", "0.5", "--out", str(first),
+             "--set", f"log.path='{tmp_path / 'named.mcap'}'", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    c = _hil("config", str(first), cwd=tmp_path)
+    assert c.returncode == 0 and "[[joints]]" in c.stdout and "path" not in c.stdout.split("[log]")[1]
+    (tmp_path / "again.toml").write_text(c.stdout)
+    second = tmp_path / "second.mcap"
+    r = _hil("run", str(tmp_path / "again.toml"), "--out", str(second), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+
+    def payloads(path):
+        with open(path, "rb") as f:
+            return [m.data for _, _, m in make_reader(f).iter_messages(
+                topics=["/joint_state", "/reference", "/command", "/controller"])]
+
+    assert len(payloads(first)) == 4 * 500  # 0.5 s at 1 kHz on four per-tick channels
+    assert payloads(first) == payloads(second)
