@@ -74,6 +74,22 @@ def _force_tolerance(traj: dict, prefix: str = "") -> float:
     return 0.02 * level if level > 0 else 0.1
 
 
+def tick_table(log: Log) -> dict[str, np.ndarray]:
+    """One column per signal, one row per tick: ``topic.field`` or ``topic.field[i]``
+    for arrays (joints in config order), ``t_s`` first."""
+    columns: dict[str, np.ndarray] = {"t_s": log.topics["/timing"]["t_s"]}
+    for topic, fields in log.topics.items():
+        for name, values in fields.items():
+            if name == "t_s":
+                continue
+            if values.ndim == 1:
+                columns[f"{topic[1:]}.{name}"] = values
+            else:
+                for i in range(values.shape[1]):
+                    columns[f"{topic[1:]}.{name}[{i}]"] = values[:, i]
+    return columns
+
+
 def default_tolerance(config: dict) -> float | list[float]:
     """2% of the largest set-point step; else 0.01 rad (joint space) or 0.002 m (task space);
     forces: 2% of the target force. Hybrid runs get one tolerance per axis [m, N]."""

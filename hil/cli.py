@@ -141,6 +141,30 @@ def cmd_config(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    """One row per tick, one column per signal, as CSV or Parquet."""
+    import csv
+
+    from hil.analysis import read_log, tick_table
+
+    columns = tick_table(read_log(args.log))
+    out = Path(args.out) if args.out else Path(args.log).with_suffix(f".{args.format}")
+    if args.format == "parquet":
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise LogError("--format parquet needs pyarrow (pip install pyarrow)") from None
+        pq.write_table(pa.table(columns), out)
+    else:
+        with open(out, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(columns)
+            w.writerows(zip(*(c.tolist() for c in columns.values())))
+    print(f"{len(next(iter(columns.values())))} ticks, {len(columns)} columns -> {out}")
+    return 0
+
+
 def cmd_analyze(args) -> int:
     if args.tol is not None and not args.tol > 0:
         raise LogError(f"--tol: must be > 0, got {args.tol:g}")
@@ -169,6 +193,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("config", help="TOML config file")
     s.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE", help="override a config value")
     s.set_defaults(func=cmd_sim)
+    e = sub.add_parser("export", help="write a log's ticks as a table, one column per signal")
+    e.add_argument("log", help="MCAP log written by hil run")
+    e.add_argument("--format", choices=("csv", "parquet"), default="csv")
+    e.add_argument("--out", help="output file (default: the log's name with the format's suffix)")
+    e.set_defaults(func=cmd_export)
     g = sub.add_parser("config", help="print the resolved config a log was run with, as TOML")
     g.add_argument("log", help="MCAP log written by hil run")
     g.set_defaults(func=cmd_config)

@@ -159,3 +159,20 @@ def test_a_run_is_reproduced_from_its_log_alone(tmp_path, config):
 
     assert len(payloads(first)) == 4 * 500  # 0.5 s at 1 kHz on four per-tick channels
     assert payloads(first) == payloads(second)
+
+
+def test_export_csv_has_a_row_per_tick_and_a_column_per_signal(tmp_path):
+    import csv
+    log = tmp_path / "e.mcap"
+    assert _hil("run", str(CONFIGS / "two_link_pd.toml"), "--duration", "0.2", "--out", str(log),
+                cwd=tmp_path).returncode == 0
+    r = _hil("export", str(log), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    with open(tmp_path / "e.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 200
+    assert {"t_s", "joint_state.position_rad[0]", "joint_state.position_rad[1]", "command.torque_nm[1]",
+            "reference.position_rad[0]", "timing.lateness_us", "controller.tau_g[0]"} <= set(rows[0])
+    ref = read_log(log)
+    assert float(rows[150]["joint_state.position_rad[1]"]) == ref.topics["/joint_state"]["position_rad"][150, 1]
+    assert float(rows[-1]["t_s"]) == pytest.approx(0.199)
