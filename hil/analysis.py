@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import orjson
 from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata
+from mcap.stream_reader import StreamReader
 
 from hil.log import REFERENCE_KEYS
 from hil.trajectories import TRAJECTORIES
@@ -25,38 +27,73 @@ class Log:
     joints: list[str]
     topics: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     events: list[dict] = field(default_factory=list)
+    recovered: bool = False  # the file was not closed; read up to its last complete chunk
+
+
+def _seeking(f, topics):
+    """(metadata, (topic, data) pairs) of a finished, indexed file."""
+    reader = make_reader(f)
+    meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    return meta, [(c.topic, m.data) for _, c, m in reader.iter_messages(topics=[*topics, "/events"])]
+
+
+def _streaming(f, topics):
+    """The same from the start of a file whose end is missing (a killed run): every
+    complete chunk is read, the torn one at the end is not."""
+    meta, channels, messages = {}, {}, []
+    wanted = {*topics, "/events"}
+    try:
+        for record in StreamReader(f, record_size_limit=1 << 30).records:
+            if isinstance(record, Channel):
+                channels[record.id] = record.topic
+            elif isinstance(record, Metadata):
+                meta[record.name] = record.metadata
+            elif isinstance(record, Message) and channels.get(record.channel_id) in wanted:
+                messages.append((channels[record.channel_id], record.data))
+    except Exception:  # the torn end
+        pass
+    return meta, messages
 
 
 def read_log(path: str | Path, topics=("/joint_state", "/reference", "/command", "/controller", "/timing")) -> Log:
-    """Load ``topics`` (and /events) into arrays. Raises :class:`LogError`."""
+    """Load ``topics`` (and /events) into arrays. A log that was not closed (a killed
+    run) is read up to its last complete chunk and marked ``recovered``. Raises
+    :class:`LogError`."""
     path = Path(path)
     try:
         f = open(path, "rb")
     except OSError as e:
         raise LogError(f"{path}: cannot open log: {e.strerror}") from None
+    recovered = False
     with f:
         try:
-            reader = make_reader(f)
-            meta = {m.name: m.metadata for m in reader.iter_metadata()}
-            if "hil.config" not in meta:
-                raise LogError(f"{path}: not a hil log (no hil.config metadata)")
-            rows: dict[str, dict[str, list]] = {t: {} for t in topics}
-            events = []
-            for _, channel, message in reader.iter_messages(topics=[*topics, "/events"]):
-                msg = orjson.loads(message.data)
-                if channel.topic == "/events":
-                    events.append(msg)
-                    continue
-                cols = rows[channel.topic]
-                for key, value in msg.items():
-                    cols.setdefault(key, []).append(value)
+            if f.read(8) != b"\x89MCAP0\r\n":
+                raise LogError(f"{path}: not an MCAP file")
+            f.seek(0)
+            try:
+                meta, messages = _seeking(f, topics)
+            except Exception:  # no summary or a torn footer: recover what was flushed
+                f.seek(0)
+                meta, messages = _streaming(f, topics)
+                recovered = True
         except LogError:
             raise
-        except Exception as e:  # the mcap reader raises many types on foreign or truncated files
+        except Exception as e:  # the mcap reader raises many types on foreign files
             raise LogError(f"{path}: not a readable MCAP log ({type(e).__name__}: {e})") from None
+    if "hil.config" not in meta:
+        raise LogError(f"{path}: not a hil log (no hil.config metadata)")
+    rows: dict[str, dict[str, list]] = {t: {} for t in topics}
+    events = []
+    for topic, data in messages:
+        msg = orjson.loads(data)
+        if topic == "/events":
+            events.append(msg)
+            continue
+        cols = rows[topic]
+        for key, value in msg.items():
+            cols.setdefault(key, []).append(value)
     config = orjson.loads(meta["hil.config"]["json"])
-    joints = meta["hil.config"]["joints"].split(",")
-    log = Log(path, config, joints, events=events)
+    log = Log(path, config, meta["hil.config"]["joints"].split(","), events=events, recovered=recovered)
     for topic, cols in rows.items():
         log.topics[topic] = {k: np.asarray(v) for k, v in cols.items()}
     return log
@@ -189,6 +226,7 @@ def analyze(path: str | Path, window: str | None = None, tol_rad: float | None =
                     "max_increase_t_s": float(tv[k + 1]) if dV.size else None}
     return {
         "log": str(log.path),
+        "recovered": log.recovered,
         "ticks": int(tsel.sum()),
         "rate_hz": rate,
         "duration_s": int(tsel.sum()) / rate,

@@ -169,6 +169,9 @@ def cmd_analyze(args) -> int:
     if args.tol is not None and not args.tol > 0:
         raise LogError(f"--tol: must be > 0, got {args.tol:g}")
     m = analyze(args.log, args.window, args.tol)
+    if m["recovered"]:
+        print(f"hil: {args.log} was not closed (a killed run?): read {m['ticks']} ticks up to its last "
+              f"complete chunk", file=sys.stderr)
     print(json.dumps(m, indent=2) if args.json else format_summary(m))
     return 0
 
@@ -217,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, LogError, BusOpenError) as e:
         print(f"hil: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader of our output went away (`hil analyze LOG | head`)
+        sys.stdout = None
+        return 1
 
 
 if __name__ == "__main__":

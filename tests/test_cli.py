@@ -176,3 +176,31 @@ def test_export_csv_has_a_row_per_tick_and_a_column_per_signal(tmp_path):
     ref = read_log(log)
     assert float(rows[150]["joint_state.position_rad[1]"]) == ref.topics["/joint_state"]["position_rad"][150, 1]
     assert float(rows[-1]["t_s"]) == pytest.approx(0.199)
+
+
+def test_sigkill_leaves_a_log_readable_to_about_a_second_before(tmp_path):
+    import signal
+    import time
+    from mcap.reader import make_reader
+    from mcap.stream_reader import StreamReader
+    out = tmp_path / "killed.mcap"
+    p = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(CONFIGS / "two_link_pd.toml"), "--clock",
+                          "realtime", "--duration", "30", "--out", str(out)], cwd=tmp_path,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(3.0)
+    p.send_signal(signal.SIGKILL)
+    killed_at = time.time()
+    p.wait(10)
+    with open(out, "rb") as f:
+        with pytest.raises(Exception):
+            make_reader(f).get_summary().statistics  # no summary: the writer never finished
+    r = _hil("analyze", str(out), "--json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "was not closed" in r.stderr
+    m = json.loads(r.stdout)
+    assert m["recovered"] and m["ticks"] > 500
+    # the last tick read is at most about a second older than the kill (flushes every 0.5 s)
+    with open(out, "rb") as f:
+        first = next(rec for rec in StreamReader(f).records if type(rec).__name__ == "Message")
+    last_tick_epoch = first.log_time / 1e9 + m["duration_s"]
+    assert killed_at - last_tick_epoch < 1.2
