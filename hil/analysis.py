@@ -114,6 +114,8 @@ def _force_tolerance(traj: dict, prefix: str = "") -> float:
 def tick_table(log: Log) -> dict[str, np.ndarray]:
     """One column per signal, one row per tick: ``topic.field`` or ``topic.field[i]``
     for arrays (joints in config order), ``t_s`` first."""
+    if "t_s" not in log.topics.get("/timing", {}):
+        raise LogError(f"{log.path}: the log holds no ticks")
     columns: dict[str, np.ndarray] = {"t_s": log.topics["/timing"]["t_s"]}
     for topic, fields in log.topics.items():
         for name, values in fields.items():

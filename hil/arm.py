@@ -27,7 +27,8 @@ class ArmIO:
         self.age = np.zeros(n, dtype=np.int64)
         self.answered = np.zeros(n, dtype=bool)
         self.force = np.zeros(3 * len(joint_bus.sensors))
-        self.faults: list[str] = []
+        self.faults: list[str] = []  # faults reported in the latest poll
+        self.joint_faults: dict[int, str] = {}  # each joint's latest reply's fault, kept across polls
 
     def _take(self, replies) -> None:
         self.age += 1
@@ -37,6 +38,9 @@ class ArmIO:
             if fb is not None:
                 if (fault := self.bus.drivers[i].fault(fb)) is not None:
                     self.faults.append(f"driver fault on joint {self.names[i]}: {fault}")
+                    self.joint_faults[i] = self.faults[-1]
+                else:
+                    self.joint_faults.pop(i, None)
                 self.q[i], self.qd[i], self.tau[i] = fb.position_rad, fb.velocity_rad_s, fb.torque_nm
                 self.age[i] = 0
                 self.answered[i] = True
@@ -57,8 +61,8 @@ class ArmIO:
             clock.settle(0.002)
             self._take(self.bus.poll())
             if self.answered.all():
-                if self.faults:
-                    raise DriverTimeout(f"refusing to start: {'; '.join(self.faults)}")
+                if self.joint_faults:
+                    raise DriverTimeout(f"refusing to start: {'; '.join(self.joint_faults.values())}")
                 self.age[:] = -1  # the enable replies are tick 0's feedback: age 0 at the first read
                 return
             waited += 0.002
@@ -77,6 +81,14 @@ class ArmIO:
         self.bus.request_sensors()
 
     def stop(self) -> None:
-        """Zero torque, then out of motor mode, on every driver."""
-        self.bus.command(np.zeros(len(self.names)))
-        self.bus.disable()
+        """Zero torque, then out of motor mode, on every driver; one driver's send
+        failing (bus-off, full queue) does not keep the others from stopping."""
+        errors = []
+        for d in self.bus.drivers:
+            for msg in (d.command(0.0), *d.disable()):
+                try:
+                    self.bus.bus.send(msg)
+                except Exception as e:  # keep stopping the others
+                    errors.append(e)
+        if errors:
+            raise errors[0]

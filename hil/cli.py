@@ -8,6 +8,8 @@ import json
 import sys
 from pathlib import Path
 
+import can
+
 from firmware_bridge.transport import BusOpenError
 from hil.analysis import LogError, analyze
 from hil.arm import DriverTimeout
@@ -56,17 +58,24 @@ def cmd_run(args) -> int:
 
     cfg = with_overrides(load_config(args.config, args.set), args.clock, args.duration)
     load = bus_load_of(cfg.bus, cfg.loop, cfg.joints, cfg.sensors)
-    print(f"bus {cfg.bus.interface}:{cfg.bus.channel}: {len(cfg.joints)} joints, {len(cfg.sensors)} sensors at "
-          f"{cfg.loop.rate_hz:g} Hz: {load.bits_per_tick * cfg.loop.rate_hz / 1e3:.0f} kbit/s worst case, "
-          f"{100 * load.load:.0f}% of {cfg.bus.bitrate / 1e6:g} Mbit/s", file=sys.stderr)
+    line = (f"bus {cfg.bus.interface}:{cfg.bus.channel}: {len(cfg.joints)} joints, {len(cfg.sensors)} sensors at "
+            f"{cfg.loop.rate_hz:g} Hz: {load.bits_per_tick * cfg.loop.rate_hz / 1e3:.0f} kbit/s worst case, "
+            f"{100 * load.load:.0f}% of {cfg.bus.bitrate / 1e6:g} Mbit/s")
     try:
-        result = run(cfg, Path(args.out) if args.out else None, progress=True)
+        result = run(cfg, Path(args.out) if args.out else None, progress=True,
+                     announce=lambda: print(line, file=sys.stderr, flush=True))
     except KeyboardInterrupt:
         print("hil: interrupted; drivers stopped, log closed", file=sys.stderr)
         return 130
     except (DriverTimeout, ControllerFault, RunError, SafetyStop) as e:
         print(f"hil: {e}; drivers stopped", file=sys.stderr)
         return 1
+    except can.CanError as e:
+        print(f"hil: CAN bus error: {e}; stop frames sent where the bus allowed", file=sys.stderr)
+        return 1
+    except OSError as e:
+        print(f"hil: {e}", file=sys.stderr)
+        return 2
     m = analyze(result.log_path)
     speed = result.loop.ticks * cfg.loop.period_s / result.wall_s if result.wall_s > 0 else float("inf")
     print(format_summary(m))

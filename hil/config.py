@@ -160,8 +160,10 @@ def apply_overrides(raw: dict, overrides: list[str], source: str) -> None:
                 if not key.isdigit() or int(key) >= len(node):
                     raise ConfigError(f"--set {path}: no element {key} in {'.'.join(keys[:i]) or 'the config'}")
                 node = node[int(key)]
-            else:
+            elif isinstance(node, dict):
                 node = node.setdefault(key, [] if nxt.isdigit() else {})
+            else:
+                raise ConfigError(f"--set {path}: {'.'.join(keys[:i])} is not a table")
         last = keys[-1]
         if isinstance(node, list):
             if not last.isdigit() or int(last) >= len(node):
@@ -205,6 +207,17 @@ def parse_config(raw: dict, source: Path) -> Config:
     for i, cid in enumerate(ids):
         if ids.index(cid) != i:
             raise joint_tables[i].error("can_id", f"duplicate CAN ID {cid:#x} (joint {names[ids.index(cid)]!r} has it)")
+    for i, j in enumerate(joints):
+        if j.master_id in ids:  # replies on a command ID would reach that driver as commands
+            raise joint_tables[i].error("master_id", f"{j.master_id:#x} is the CAN ID of joint "
+                                                     f"{names[ids.index(j.master_id)]!r}")
+        if j.protocol == "damiao":  # Damiao replies carry only the low nibble of the ID
+            twin = next((k for k in joints[:i] if k.protocol == "damiao" and k.master_id == j.master_id
+                         and k.can_id & 0xF == j.can_id & 0xF), None)
+            if twin is not None:
+                raise joint_tables[i].error("can_id", f"{j.can_id:#x} shares its low nibble with joint "
+                                                      f"{twin.name!r} ({twin.can_id:#x}) on the same master ID: "
+                                                      "their replies could not be told apart")
     n = len(joints)
     sensor_tables = root.tables("sensors")
     sensors = [_sensor(t) for t in sensor_tables]
@@ -364,7 +377,8 @@ def _check_bus_budget(root: Table, bus: BusConfig, loop: LoopConfig, joints, sen
     if load.load <= MAX_LOAD:
         return
     per_joint = sum(frame_bits(d) for d in PROTOCOLS[joints[0].protocol].frames_per_tick)
-    fits = int(MAX_LOAD * bus.bitrate / loop.rate_hz // per_joint)
+    sensor_bits = sum(frame_bits(d) for _ in sensors for d in ForceSensor.frames_per_tick)
+    fits = max(0, int((MAX_LOAD * bus.bitrate / loop.rate_hz - sensor_bits) // per_joint))
     raise root.error("bus", f"{bus.interface}:{bus.channel}: {len(joints)} joints at {loop.rate_hz:g} Hz need "
                             f"{load.bits_per_tick * loop.rate_hz / 1e6:.3g} Mbit/s worst case, {100 * load.load:.0f}% "
                             f"of {bus.bitrate / 1e6:g} Mbit/s (limit {100 * MAX_LOAD:.0f}%): lower loop.rate_hz to "

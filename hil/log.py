@@ -57,9 +57,12 @@ class McapLog:
     def __init__(self, path: Path, config: dict, joint_names: list[str], controller_internals: tuple[str, ...],
                  flush_interval_s: float = 0.5, threaded: bool = False, max_backlog: int = 20000,
                  reference_space: str = "joint"):
-        path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self._file = open(path, "wb")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(path, "wb")
+        except OSError as e:
+            raise OSError(f"cannot write the log {path}: {e.strerror or e}") from None
         self._w = Writer(self._file, compression=CompressionType.ZSTD)
         self._w.start(profile="", library="hil")
         self.start_ns = time.time_ns()
@@ -87,6 +90,7 @@ class McapLog:
                                             "joints": ",".join(joint_names)})
         self.ticks_written = 0
         self.dropped_ticks = 0
+        self.writer_error: Exception | None = None
         self.events: list[tuple[float, str, str]] = []
         self._threaded = threaded
         self._max_backlog = max_backlog
@@ -154,18 +158,26 @@ class McapLog:
         self._last_flush = now
 
     def _drain_forever(self) -> None:
-        while True:
-            while self._queue:
-                self._write(self._queue.popleft())
-            if self._closing.is_set() and not self._queue:
-                return
-            time.sleep(0.002)
+        try:
+            while True:
+                while self._queue:
+                    self._write(self._queue.popleft())
+                if self._closing.is_set() and not self._queue:
+                    return
+                time.sleep(0.002)
+        except Exception as e:  # the disk failed: count what is lost, report it at close
+            self.writer_error = e
+            self.dropped_ticks += sum(1 for item in self._queue if item[0] == "tick")
+            self._queue.clear()
 
     def close(self) -> None:
         """Write everything queued, finish the file (summary and index) and close it."""
         if self._thread is not None:
             self._closing.set()
             self._thread.join()
+        if self.writer_error is not None:
+            self._file.close()
+            raise OSError(f"writing {self.path} failed: {self.writer_error}") from self.writer_error
         if self.dropped_ticks:
             self._write(("event", self.events[-1][0] if self.events else 0.0, "log_overflow",
                          f"{self.dropped_ticks} ticks dropped: the disk did not keep up"))

@@ -85,9 +85,10 @@ class Progress:
             self.stream.flush()
 
 
-def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResult:
+def run(cfg: Config, out: Path | None = None, progress: bool = False, announce=None) -> RunResult:
     """Run the loop for ``cfg``. However it ends, every driver gets zero torque and
-    leaves motor mode, the simulated plant stops, and the log is closed."""
+    leaves motor mode, the simulated plant stops, and the log is closed.
+    ``announce()`` is called once everything is open, just before the drivers are enabled."""
     log_path = out or cfg.log.path or default_log_path(cfg)
     period = cfg.loop.period_s
     lockstep = cfg.loop.clock == "lockstep"
@@ -138,13 +139,15 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
         result = LoopResult()
         wall0 = time.perf_counter()
         try:
+            stack.enter_context(_stop_on_sigterm())  # from here on SIGTERM stops like Ctrl-C
+            if announce is not None:
+                announce()
             arm.enable(clock)
             clock.start()
             log.event(0.0, "start", f"{cfg.controller_kind} on {len(cfg.joints)} joints, "
                                     f"{cfg.loop.rate_hz:g} Hz {cfg.loop.clock}")
-            with _stop_on_sigterm():
-                run_loop(cfg.loop.ticks, clock, arm, cfg.trajectory, controller, safety_layer(cfg), log, result,
-                         Progress(cfg.loop.ticks, period) if progress else None, inbox)
+            run_loop(cfg.loop.ticks, clock, arm, cfg.trajectory, controller, safety_layer(cfg), log, result,
+                     Progress(cfg.loop.ticks, period) if progress else None, inbox)
         except KeyboardInterrupt:
             result.stop_reason = "interrupted"
             log.event(result.ticks * period, "stop", "interrupted (SIGINT/SIGTERM); drivers stopped")
@@ -153,7 +156,9 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False) -> RunResu
             result.stop_reason = f"error: {e}"
             log.event(result.ticks * period, "stop", f"stopped on error: {e}")
             raise
-        log.event(result.ticks * period, "stop", f"completed {result.ticks} ticks")
+        noise = arm.bus.unexpected_frames
+        log.event(result.ticks * period, "stop", f"completed {result.ticks} ticks"
+                  + (f"; {noise} frames from unknown IDs or malformed were ignored" if noise else ""))
         wall = time.perf_counter() - wall0
     return RunResult(log_path, result, wall, log.dropped_ticks)
 

@@ -66,5 +66,7 @@ class SafetyLayer:
         if self.soft_start_s > 0.0 and t_s < self.soft_start_s:
             limit = limit * (t_s / self.soft_start_s)
         safe = np.minimum(np.maximum(safe, -limit), limit)
+        finite &= np.isfinite(safe)  # a last net: nothing non-finite reaches a driver
+        safe = np.where(finite, safe, 0.0)
         self.last = safe
         return SafeCommand(safe, (safe != tau) | ~finite, not bool(finite.all()))

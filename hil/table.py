@@ -1,6 +1,7 @@
 """Checked access to one TOML table: every problem names its key path, one line."""
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -31,9 +32,6 @@ class Table:
 
     def error(self, key: str, problem: str) -> ConfigError:
         return ConfigError(f"{self.source}: {self.key(key)}: {problem}")
-
-    def has(self, key: str) -> bool:
-        return key in self.data
 
     def _keep(self, key: str, value: Any) -> Any:
         if value is not None:
@@ -127,6 +125,8 @@ class Table:
             raise self.error(unknown[0], "unknown key")
 
     def _check_range(self, key, v, lo, hi, strict_min):
+        if not math.isfinite(v):
+            raise self.error(key, f"must be a finite number, got {v}")
         if lo is not None and (v <= lo if strict_min else v < lo):
             raise self.error(key, f"must be {'>' if strict_min else '>='} {lo:g}, got {v:g}")
         if hi is not None and v > hi:

@@ -118,8 +118,8 @@ class PlantServer:
     def advance_to(self, t_end: float) -> None:
         """Integrate with the drivers' present commands up to plant time ``t_end`` [s]."""
         p = self.payload
-        if p is not None and not self._holding_payload and self.t < p.at_s <= t_end:
-            self._integrate(p.at_s)
+        if p is not None and not self._holding_payload and p.at_s <= t_end:
+            self._integrate(max(p.at_s, self.t))
             # Grasp: the payload moves with the tip from the instant it attaches.
             self._bare_model, self.model = self.model, self.model.with_tip_mass(p.mass)
             self._holding_payload = True

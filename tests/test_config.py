@@ -29,6 +29,10 @@ MAIN = CONFIGS / "two_link_pd.toml"
     ("bus.interface='socketcan'", "bus.interface: a simulated plant runs on the 'virtual' interface"),
     ("trajectory.frequency_hz=[1, true]", "trajectory.frequency_hz: expected a number or an array of 2 numbers, got a boolean"),
     ("log.flush_interval_s=5", "log.flush_interval_s: must be <= 1, got 5"),
+    ("loop.rate_hz=nan", "loop.rate_hz: must be a finite number, got nan"),
+    ("joints.0.torque_limit=inf", "joints[0].torque_limit: must be a finite number, got inf"),
+    ("joints.0.position_min_rad=nan", "joints[0].position_min_rad: must be a finite number, got nan"),
+    ("joints.0.master_id=2", "joints[0].master_id: 0x2 is the CAN ID of joint 'elbow'"),
 ])
 def test_bad_values_name_the_key(override, message):
     with pytest.raises(ConfigError) as err:
@@ -67,8 +71,16 @@ def _hil(*args, cwd):
     return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, cwd=cwd)
 
 
+def test_damiao_replies_must_be_told_apart():
+    with pytest.raises(ConfigError, match=r"joints\[1\].can_id: 0x12 shares its low nibble with joint 'shoulder' \(0x2\)"):
+        load_config(CONFIGS / "two_link_horizontal.toml", ["joints.0.can_id=2", "joints.1.can_id=0x12"])
+
+
 def test_cli_bad_input_exits_2_with_one_line(tmp_path):
+    (tmp_path / "a_directory").mkdir()
     cases = [
+        ("run", str(MAIN), "--out", str(tmp_path / "a_directory")),
+        ("run", str(MAIN), "--set", "loop.rate_hz.x=1"),
         ("run", str(MAIN), "--set", "controller.kp=[1,2,3]"),
         ("run", str(tmp_path / "missing.toml")),
         ("run", str(MAIN), "--duration", "-1"),

@@ -99,6 +99,15 @@ def test_payload_attaches_at_its_time_and_reports_it(links):
     assert events == [(0.25, "payload_attach")]
 
 
+def test_payload_due_at_zero_attaches_at_once(links):
+    events = []
+    plant, bus = _server(TwoLink(links, 9.81), [-1.0, 0.5], payload=Payload(0.5, 0.0),
+                         on_event=lambda t, kind, msg: events.append((t, kind)))
+    plant.advance_to(0.001)
+    bus.shutdown()
+    assert plant.model.links[1].mass == pytest.approx(1.3) and events == [(0.0, "payload_attach")]
+
+
 def test_pendulum_small_oscillation_period():
     link = Link(0.5, 0.4, 0.3, 0.0, 0.002)
     arm = OneLink([link], 9.81)
