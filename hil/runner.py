@@ -97,21 +97,10 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False, announce=N
     if lockstep and cfg.plant.process:
         raise ConfigError(f"{cfg.source}: loop.clock: a plant process runs in real time, not in lockstep")
     with contextlib.ExitStack() as stack:
-        plant = plant_process = None
-        if cfg.plant.process:
-            plant_process = PlantProcess(lambda device_bus: build_plant(cfg, device_bus))
-            stack.callback(plant_process.close)
-            bus = open_can_bus("slcan", plant_process.port, cfg.bus.bitrate, sleep_after_open=0)
-        else:
-            bus = open_can_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
-        stack.callback(bus.shutdown)
+        bus, plant, plant_process = _open_wire(cfg, stack)
         drivers = [PROTOCOLS[j.protocol](j.can_id, j.limits, j.master_id) for j in cfg.joints]
         sensors = [ForceSensor(s.can_id, s.reply_id, s.counts_per_n) for s in cfg.sensors]
         arm = ArmIO(JointBus(bus, drivers, sensors), cfg.joint_names)
-        if cfg.plant.simulated and not cfg.plant.process:
-            plant_bus = can.Bus(interface="virtual", channel=cfg.bus.channel, receive_own_messages=False)
-            stack.callback(plant_bus.shutdown)
-            plant = build_plant(cfg, plant_bus)
         clock = LockstepClock(period, plant.step_to) if lockstep else RealtimeClock(period)
         controller = CONTROLLERS[cfg.controller_kind](cfg.controller_params, cfg.controller_context)
         log = McapLog(log_path, cfg.resolved, cfg.joint_names, controller.internals,
@@ -182,18 +171,7 @@ def scan(cfg: Config, timeout_s: float = 0.5) -> list[ScanEntry]:
     answer is read. A simulated plant is served for the purpose, as in ``run``.
     """
     with contextlib.ExitStack() as stack:
-        plant = None
-        if cfg.plant.process:
-            plant_process = PlantProcess(lambda device_bus: build_plant(cfg, device_bus))
-            stack.callback(plant_process.close)
-            bus = open_can_bus("slcan", plant_process.port, cfg.bus.bitrate, sleep_after_open=0)
-        else:
-            bus = open_can_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
-        stack.callback(bus.shutdown)
-        if cfg.plant.simulated and not cfg.plant.process:
-            plant_bus = can.Bus(interface="virtual", channel=cfg.bus.channel, receive_own_messages=False)
-            stack.callback(plant_bus.shutdown)
-            plant = build_plant(cfg, plant_bus)
+        bus, plant, _ = _open_wire(cfg, stack)
         drivers = [PROTOCOLS[j.protocol](j.can_id, j.limits, j.master_id) for j in cfg.joints]
         joint_bus = JointBus(bus, drivers)
         joint_bus.disable()
@@ -234,6 +212,24 @@ def _true_parameters(cfg: Config) -> dict[str, str]:
         out["payload_at_s"] = str(payload.at_s)
         out["payload_release_s"] = str(payload.release_s)
     return out
+
+
+def _open_wire(cfg: Config, stack: contextlib.ExitStack):
+    """The host's bus and, when simulated, the plant behind it: (bus, in-process
+    plant or None, plant process or None); everything is closed by ``stack``."""
+    plant = plant_process = None
+    if cfg.plant.process:
+        plant_process = PlantProcess(lambda device_bus: build_plant(cfg, device_bus))
+        stack.callback(plant_process.close)
+        bus = open_can_bus("slcan", plant_process.port, cfg.bus.bitrate, sleep_after_open=0)
+    else:
+        bus = open_can_bus(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate)
+    stack.callback(bus.shutdown)
+    if cfg.plant.simulated and not cfg.plant.process:
+        plant_bus = can.Bus(interface="virtual", channel=cfg.bus.channel, receive_own_messages=False)
+        stack.callback(plant_bus.shutdown)
+        plant = build_plant(cfg, plant_bus)
+    return bus, plant, plant_process
 
 
 def _start_thread(stack: contextlib.ExitStack, stop: threading.Event, target, *args) -> None:

@@ -139,6 +139,10 @@ def test_damiao_reply_frames_and_faults():
     d = DamiaoDriver(0x12, dm, master_id=0x11)
     assert d.fault(fb) == "over-current (Damiao status 0xA)"
     assert d.fault(unpack_dm_reply(bytes.fromhex("127FFF7FF7FF2823"), dm)[1]) is None
+    disabled = unpack_dm_reply(bytes.fromhex("027FFF7FF7FF2823"), dm)[1]
+    assert d.fault(disabled) is None  # not yet enabled: status 0 is expected
+    d.enable()
+    assert d.fault(disabled) == "disabled (Damiao status 0x0)"  # dropped out of motor mode
     ok = can.Message(arbitration_id=0x11, data=bytes.fromhex("127FFF7FF7FF2823"), is_extended_id=False)
     assert d.parse(ok) is not None
     assert DamiaoDriver(0x13, dm, master_id=0x11).parse(ok) is None  # another driver's nibble

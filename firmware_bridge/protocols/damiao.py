@@ -15,34 +15,38 @@ from __future__ import annotations
 import can
 
 from firmware_bridge.protocols.base import Feedback
-from firmware_bridge.protocols.mit import MitDriver, MitLimits, float_to_uint, uint_to_float
+from firmware_bridge.protocols.mit import MitDriver, MitLimits, clamp_byte, pack_state, unpack_state
 
 DM_FAULTS = {0x8: "over-voltage", 0x9: "under-voltage", 0xA: "over-current", 0xB: "MOS over-temperature",
              0xC: "rotor over-temperature", 0xD: "communication lost", 0xE: "overload"}
 
 
 def pack_dm_reply(can_id: int, status: int, fb: Feedback, lim: MitLimits, rotor_temp_c: float) -> bytes:
-    p = float_to_uint(fb.position_rad, -lim.p_max, lim.p_max, 16)
-    v = float_to_uint(fb.velocity_rad_s, -lim.v_max, lim.v_max, 12)
-    t = float_to_uint(fb.torque_nm, -lim.t_max, lim.t_max, 12)
-    clamp = lambda c: int(min(max(c, 0.0), 255.0))  # noqa: E731
-    return bytes(((status & 0xF) << 4 | (can_id & 0xF), p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (t >> 8),
-                  t & 0xFF, clamp(fb.temperature_c or 0.0), clamp(rotor_temp_c)))
+    return (bytes(((status & 0xF) << 4 | (can_id & 0xF),)) + pack_state(fb, lim)
+            + bytes((clamp_byte(fb.temperature_c), clamp_byte(rotor_temp_c))))
 
 
 def unpack_dm_reply(data: bytes, lim: MitLimits) -> tuple[int, Feedback] | None:
     """(id nibble, feedback with error_code = status nibble), or None unless 8 bytes."""
     if len(data) != 8:
         return None
-    p = (data[1] << 8) | data[2]
-    v = (data[3] << 4) | (data[4] >> 4)
-    t = ((data[4] & 0xF) << 8) | data[5]
-    return data[0] & 0xF, Feedback(uint_to_float(p, -lim.p_max, lim.p_max, 16),
-                                   uint_to_float(v, -lim.v_max, lim.v_max, 12),
-                                   uint_to_float(t, -lim.t_max, lim.t_max, 12), float(data[6]), data[0] >> 4)
+    return data[0] & 0xF, Feedback(*unpack_state(data[1:6], lim), float(data[6]), data[0] >> 4)
 
 
 class DamiaoDriver(MitDriver):
+    """A status of 0 (disabled) after :meth:`enable` is reported as a fault: the
+    driver dropped out of motor mode (a reset or a brown-out)."""
+
+    expect_enabled = False
+
+    def enable(self) -> list[can.Message]:
+        self.expect_enabled = True
+        return super().enable()
+
+    def disable(self) -> list[can.Message]:
+        self.expect_enabled = False
+        return super().disable()
+
     def parse(self, msg: can.Message) -> Feedback | None:
         if msg.arbitration_id != self.master_id or msg.is_error_frame or msg.is_remote_frame:
             return None
@@ -53,6 +57,8 @@ class DamiaoDriver(MitDriver):
 
     def fault(self, fb: Feedback) -> str | None:
         name = DM_FAULTS.get(fb.error_code)
-        if name is None and fb.error_code not in (0, 1):
+        if fb.error_code == 0 and self.expect_enabled:
+            name = "disabled"
+        elif name is None and fb.error_code not in (0, 1):
             name = "unknown status"
         return None if name is None else f"{name} (Damiao status 0x{fb.error_code:X})"

@@ -124,34 +124,39 @@ def unpack_command(data: bytes, lim: MitLimits) -> MitCommand | None:
     )
 
 
-def pack_reply(motor_id: int, fb: Feedback, lim: MitLimits) -> bytes:
-    """8-byte AK-style reply (temperature in whole °C, clamped to 0..255)."""
+def pack_state(fb: Feedback, lim: MitLimits) -> bytes:
+    """The 5 reply bytes p 16 | v 12 | t 12 shared by every MIT-mode firmware."""
     p = float_to_uint(fb.position_rad, -lim.p_max, lim.p_max, 16)
     v = float_to_uint(fb.velocity_rad_s, -lim.v_max, lim.v_max, 12)
     t = float_to_uint(fb.torque_nm, -lim.t_max, lim.t_max, 12)
-    temp = int(min(max(fb.temperature_c or 0.0, 0.0), 255.0))
-    return bytes((
-        motor_id & 0xFF, p >> 8, p & 0xFF,
-        v >> 4, ((v & 0xF) << 4) | (t >> 8), t & 0xFF,
-        temp, fb.error_code & 0xFF,
-    ))
+    return bytes((p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (t >> 8), t & 0xFF))
+
+
+def unpack_state(data: bytes, lim: MitLimits) -> tuple[float, float, float]:
+    """(p [rad], v [rad/s], t [N·m]) from the 5 bytes of :func:`pack_state`."""
+    p = (data[0] << 8) | data[1]
+    v = (data[2] << 4) | (data[3] >> 4)
+    t = ((data[3] & 0xF) << 8) | data[4]
+    return (uint_to_float(p, -lim.p_max, lim.p_max, 16), uint_to_float(v, -lim.v_max, lim.v_max, 12),
+            uint_to_float(t, -lim.t_max, lim.t_max, 12))
+
+
+def clamp_byte(x: float | None) -> int:
+    """A temperature [°C] as the unsigned byte replies carry (0..255)."""
+    return int(min(max(x or 0.0, 0.0), 255.0))
+
+
+def pack_reply(motor_id: int, fb: Feedback, lim: MitLimits) -> bytes:
+    """8-byte AK-style reply (temperature in whole °C, clamped to 0..255)."""
+    return bytes((motor_id & 0xFF,)) + pack_state(fb, lim) + bytes((clamp_byte(fb.temperature_c), fb.error_code & 0xFF))
 
 
 def unpack_reply(data: bytes, lim: MitLimits) -> tuple[int, Feedback] | None:
     """Decode a 6- or 8-byte reply into (motor id, feedback); ``None`` otherwise."""
     if len(data) not in (6, 8):
         return None
-    p = (data[1] << 8) | data[2]
-    v = (data[3] << 4) | (data[4] >> 4)
-    t = ((data[4] & 0xF) << 8) | data[5]
     temp, err = (float(data[6]), data[7]) if len(data) == 8 else (None, 0)
-    return data[0], Feedback(
-        uint_to_float(p, -lim.p_max, lim.p_max, 16),
-        uint_to_float(v, -lim.v_max, lim.v_max, 12),
-        uint_to_float(t, -lim.t_max, lim.t_max, 12),
-        temp,
-        err,
-    )
+    return data[0], Feedback(*unpack_state(data[1:6], lim), temp, err)
 
 
 class MitDriver(MotorDriver):
