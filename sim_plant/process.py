@@ -8,6 +8,7 @@ events (a payload grasped) come back on a queue.
 """
 from __future__ import annotations
 
+import gc
 import multiprocessing as mp
 import os
 import queue
@@ -21,6 +22,11 @@ from sim_plant.slcan_device import SlcanDeviceBus
 
 def serve_on_pty(build: Callable[[can.BusABC], PlantServer], master_fd: int, stop, events=None) -> None:
     """Serve the plant built by ``build(bus)`` on the pty master until ``stop`` is set."""
+    # A full garbage collection would stall the plant for milliseconds, long enough for
+    # the loop to see stale feedback; the per-frame objects are freed by reference counting.
+    gc.collect()
+    gc.freeze()
+    gc.disable()
     bus = SlcanDeviceBus(master_fd)
     plant = build(bus)
     if events is not None:
