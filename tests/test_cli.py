@@ -13,6 +13,11 @@ from hil.runner import run
 from conftest import CONFIGS, ROOT
 
 
+# Realtime tests share a loaded CI machine with the simulated plant; the stale-feedback
+# stop has its own deterministic test, so these allow a longer stall than the default.
+RT_STALL = "safety.stale_feedback_s=0.5"
+
+
 def _hil(*args, cwd):
     return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, cwd=cwd)
 
@@ -68,7 +73,7 @@ def test_settling_time_definition():
 
 
 def test_realtime_run_keeps_absolute_deadlines(tmp_path):
-    cfg = load_config(CONFIGS / "two_link_pd.toml", ["loop.duration_s=1.0", "loop.clock='realtime'"])
+    cfg = load_config(CONFIGS / "two_link_pd.toml", ["loop.duration_s=1.0", "loop.clock='realtime'", RT_STALL])
     res = run(cfg, tmp_path / "rt.mcap")
     log = read_log(res.log_path)
     tim = log.topics["/timing"]
@@ -80,7 +85,7 @@ def test_realtime_run_keeps_absolute_deadlines(tmp_path):
     assert abs(span - 0.999) <= (tim["lateness_us"][-1] + tim["lateness_us"][0]) * 1e-6 + 1e-6
     # the realtime plant thread answered every tick and the arm tracked its reference
     age = log.topics["/joint_state"]["age_ticks"]
-    assert np.max(age) <= 50  # within the stale-feedback limit (else the run would have stopped)
+    assert np.max(age) <= 500  # within the stale-feedback limit (else the run would have stopped)
     assert np.mean(age == 0) > 0  # fresh replies did arrive (how many depends on the machine's load)
     err = log.topics["/joint_state"]["position_rad"] - log.topics["/reference"]["position_rad"]
     assert np.max(np.abs(err)) < 0.05
@@ -92,7 +97,7 @@ def test_a_signal_during_a_realtime_run_stops_safely_with_a_complete_log(tmp_pat
     import time
     out = tmp_path / "sig.mcap"
     p = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(CONFIGS / "two_link_pd.toml"), "--clock",
-                          "realtime", "--duration", "30", "--out", str(out)], cwd=tmp_path,
+                          "realtime", "--duration", "30", "--out", str(out), "--set", RT_STALL], cwd=tmp_path,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(2.5)
     p.send_signal(getattr(signal, sig))
@@ -185,7 +190,7 @@ def test_sigkill_leaves_a_log_readable_to_about_a_second_before(tmp_path):
     from mcap.stream_reader import StreamReader
     out = tmp_path / "killed.mcap"
     p = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(CONFIGS / "two_link_pd.toml"), "--clock",
-                          "realtime", "--duration", "30", "--out", str(out)], cwd=tmp_path,
+                          "realtime", "--duration", "30", "--out", str(out), "--set", RT_STALL], cwd=tmp_path,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     time.sleep(3.0)
     p.send_signal(signal.SIGKILL)

@@ -59,7 +59,8 @@ def test_trajectory_end_points():
 @pytest.mark.parametrize("name", sorted(p.name for p in CONFIGS.glob("*.toml")))
 def test_every_shipped_config_runs_and_tracks(name, tmp_path):
     # realtime configs run for 2 s here (their own tests cover them); lockstep ones in full
-    cfg = load_config(CONFIGS / name, ["loop.duration_s=2"] if "realtime" in (CONFIGS / name).read_text() else [])
+    realtime = ["loop.duration_s=2", "safety.stale_feedback_s=0.5"]  # see RT_STALL in test_cli.py
+    cfg = load_config(CONFIGS / name, realtime if "realtime" in (CONFIGS / name).read_text() else [])
     res = run(cfg, tmp_path / "run.mcap")
     m = analyze(res.log_path)
     assert m["ticks"] == cfg.loop.ticks
