@@ -146,8 +146,10 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False, announce=N
             log.event(result.ticks * period, "stop", f"stopped on error: {e}")
             raise
         noise = arm.bus.unexpected_frames
+        ignored = plant.frames_ignored if plant is not None else 0  # a plant process keeps its own count
         log.event(result.ticks * period, "stop", f"completed {result.ticks} ticks"
-                  + (f"; {noise} frames from unknown IDs or malformed were ignored" if noise else ""))
+                  + (f"; {noise} frames from unknown IDs or malformed were ignored" if noise else "")
+                  + (f"; the simulated drivers ignored {ignored} frames" if ignored else ""))
         wall = time.perf_counter() - wall0
     return RunResult(log_path, result, wall, log.dropped_ticks)
 

@@ -124,7 +124,7 @@ def test_scan_reports_every_driver_without_enabling_torque(tmp_path):
     assert r.stderr.strip() == "hil: 1 of 2 joints not ready: elbow"
 
 
-def test_scan_names_a_silent_driver(tmp_path):
+def test_scan_names_a_silent_driver(tmp_path, monkeypatch):
     from hil.runner import scan
     from sim_plant.drivers import SIM_DRIVERS
     from sim_plant.drivers.mit import SimMitDriver
@@ -133,11 +133,8 @@ def test_scan_names_a_silent_driver(tmp_path):
         def receive(self, msg, t, q, qd):
             return super().receive(msg, t, q, qd) and self.can_id != 2
 
-    SIM_DRIVERS["mit"] = Silent
-    try:
-        entries = scan(load_config(CONFIGS / "two_link_pd.toml"), timeout_s=0.1)
-    finally:
-        SIM_DRIVERS["mit"] = SimMitDriver
+    monkeypatch.setitem(SIM_DRIVERS, "mit", Silent)
+    entries = scan(load_config(CONFIGS / "two_link_pd.toml"), timeout_s=0.1)
     assert [(e.name, e.answered) for e in entries] == [("shoulder", True), ("elbow", False)]
     assert entries[1].position_rad is None
 

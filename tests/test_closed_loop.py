@@ -134,7 +134,7 @@ def test_pid_anti_windup_holds_the_integrator_while_saturated(tmp_path):
     assert all(j["settling_time_s"] is not None for j in m["joints"])
 
 
-def test_a_controller_that_raises_stops_safely(tmp_path):
+def test_a_controller_that_raises_stops_safely(tmp_path, monkeypatch):
     from hil.controllers import CONTROLLERS
     from hil.controllers.pd import PD
     from hil.loop import ControllerFault
@@ -148,13 +148,10 @@ def test_a_controller_that_raises_stops_safely(tmp_path):
                 raise np.linalg.LinAlgError("Singular matrix")
             return super().update(state, ref)
 
-    CONTROLLERS["faulty"] = Faulty
-    try:
-        cfg = load_config(CONFIGS / "two_link_pd.toml", ["controller.kind='faulty'"])
-        with pytest.raises(ControllerFault, match=r"controller raised LinAlgError at t = 0.100000 s: Singular"):
-            run(cfg, tmp_path / "fault.mcap")
-    finally:
-        del CONTROLLERS["faulty"]
+    monkeypatch.setitem(CONTROLLERS, "faulty", Faulty)
+    cfg = load_config(CONFIGS / "two_link_pd.toml", ["controller.kind='faulty'"])
+    with pytest.raises(ControllerFault, match=r"controller raised LinAlgError at t = 0.100000 s: Singular"):
+        run(cfg, tmp_path / "fault.mcap")
     m = analyze(tmp_path / "fault.mcap")  # the log was closed and indexed
     assert m["ticks"] == 100
     events = [(e["kind"], e["t_s"]) for e in m["events"]]
@@ -199,7 +196,7 @@ def test_hil_sim_serves_a_plant_another_process_drives(tmp_path):
     assert max(j["max_error_rad"] for j in m["joints"]) < 0.1
 
 
-def test_a_silent_driver_stops_the_run(tmp_path):
+def test_a_silent_driver_stops_the_run(tmp_path, monkeypatch):
     """The elbow's driver stops answering at 0.5 s; 50 ms later (stale_feedback_s) the run stops."""
     from hil.safety import SafetyStop
     from sim_plant.drivers import SIM_DRIVERS
@@ -210,12 +207,9 @@ def test_a_silent_driver_stops_the_run(tmp_path):
             answered = super().receive(msg, t, q, qd)
             return answered and not (self.can_id == 2 and t >= 0.5)
 
-    SIM_DRIVERS["mit"] = Mute
-    try:
-        with pytest.raises(SafetyStop, match=r"no feedback from joint elbow for 51 ticks \(limit 50\)"):
-            run(load_config(CONFIGS / "two_link_pd.toml"), tmp_path / "mute.mcap")
-    finally:
-        SIM_DRIVERS["mit"] = SimMitDriver
+    monkeypatch.setitem(SIM_DRIVERS, "mit", Mute)
+    with pytest.raises(SafetyStop, match=r"no feedback from joint elbow for 51 ticks \(limit 50\)"):
+        run(load_config(CONFIGS / "two_link_pd.toml"), tmp_path / "mute.mcap")
     m = analyze(tmp_path / "mute.mcap")
     stop = [e for e in m["events"] if e["kind"] == "safety_stop"]
     assert len(stop) == 1 and stop[0]["t_s"] == pytest.approx(0.551)
@@ -231,7 +225,7 @@ def test_leaving_the_hard_position_limits_stops_the_run(tmp_path):
     assert np.all(q[:, 1] <= 0.3)  # every tick logged was inside; the stop came at the first outside
 
 
-def test_a_driver_fault_stops_the_run(tmp_path):
+def test_a_driver_fault_stops_the_run(tmp_path, monkeypatch):
     """A Damiao driver reporting over-current at 0.3 s stops the run on that tick's reply."""
     from hil.safety import SafetyStop
     from sim_plant.drivers import SIM_DRIVERS
@@ -243,12 +237,9 @@ def test_a_driver_fault_stops_the_run(tmp_path):
                 self.fault_status = 0xA
             return super().receive(msg, t, q, qd)
 
-    SIM_DRIVERS["damiao"] = Overcurrent
-    try:
-        with pytest.raises(SafetyStop, match=r"driver fault on joint elbow: over-current \(Damiao status 0xA\)"):
-            run(load_config(CONFIGS / "two_link_horizontal.toml"), tmp_path / "oc.mcap")
-    finally:
-        SIM_DRIVERS["damiao"] = SimDamiaoDriver
+    monkeypatch.setitem(SIM_DRIVERS, "damiao", Overcurrent)
+    with pytest.raises(SafetyStop, match=r"driver fault on joint elbow: over-current \(Damiao status 0xA\)"):
+        run(load_config(CONFIGS / "two_link_horizontal.toml"), tmp_path / "oc.mcap")
     m = analyze(tmp_path / "oc.mcap")
     assert m["ticks"] == 151  # 500 Hz: ticks 0..150 logged; the reply to tick 150 (t = 0.3 s) stops tick 151
     assert [e["kind"] for e in m["events"]][-2:] == ["safety_stop", "stop"]
