@@ -87,3 +87,80 @@ def test_operational_space_law_on_the_urdf_arm(tmp_path):
               tmp_path / "os.mcap")
     m = analyze(res.log_path, window="1.5:3")
     assert m["space"] == "task" and all(a["rms_error_m"] < 0.01 for a in m["task_axes"]), m["task_axes"]
+
+
+# -- MRAC and PID+MRAC on the 6-DOF arm ------------------------------------------------------
+
+ARM6_MRAC, ARM6_PID_MRAC = CONFIGS / "arm6_mrac.toml", CONFIGS / "arm6_pid_mrac.toml"
+
+
+def _controller(cfg):
+    from hil.controllers import CONTROLLERS
+    return CONTROLLERS[cfg.controller_kind](cfg.controller_params, cfg.controller_context)
+
+
+def test_mrac_regressor_basis_is_N_exactly_at_the_nominal_parameters(rng):
+    """N_hat = Phi(x_p, x_v) n_hat with n_hat0 = "model" is C(q, q') q' + g(q) + D q' (RNEA)."""
+    import pinocchio as pin
+    cfg = load_config(ARM6_MRAC)
+    mrac, arm = _controller(cfg), cfg.model
+    assert mrac.p.phi == "regressor" and len(mrac.n_hat) == 41  # 36 base + 6 viscous, less the turret's Izz
+    pm = arm.pinocchio_model
+    for _ in range(5):
+        q, v = rng.uniform(-1.5, 1.5, 6), rng.uniform(-2.0, 2.0, 6)
+        N = pin.rnea(pm, pm.createData(), q, v, np.zeros(6)) + arm.viscous * v
+        np.testing.assert_allclose(mrac.Phi(q, v) @ mrac.n_hat, N, rtol=1e-9, atol=1e-9)
+    M_mean = np.mean([arm.inertia_matrix(q) for q in arm.configurations(256, seed=46)], axis=0)
+    np.testing.assert_allclose(mrac.M_hat(), M_mean, rtol=1e-12)
+
+
+def test_arm6_pid_mrac_tracks_and_its_adaptation_carries_the_payload(tmp_path):
+    """Measured: rms 0.004-0.009 rad on shoulder and elbow, 0.01-0.025 on base and wrist
+    (Coulomb friction is outside the law) after the 1 kg grasp; with the estimates frozen at
+    the nominal model the same run leaves the arm's control after the grasp and is stopped."""
+    res = run(load_config(ARM6_PID_MRAC), tmp_path / "pm.mcap")
+    assert res.loop.ticks == 5000
+    rms = {j["name"]: j["rms_error_rad"] for j in analyze(res.log_path, window="6:10")["joints"]}
+    assert max(rms["shoulder_pitch"], rms["elbow_pitch"]) < 0.015, rms
+    assert max(rms.values()) < 0.04, rms
+    log = read_log(res.log_path)
+    c = log.topics["/controller"]
+    assert c["m_hat"].shape[1] == 21 and c["n_hat"].shape[1] == 41
+    assert np.all(np.isfinite(log.topics["/command"]["torque_nm"]))
+    frozen = ["controller.gamma_m=1e-12", "controller.gamma_n=1e-12"]
+    from hil.safety import SafetyStop
+    with pytest.raises(SafetyStop, match="beyond its velocity limit"):
+        run(load_config(ARM6_PID_MRAC, frozen), tmp_path / "frozen.mcap")
+    stops = [e["t_s"] for e in read_log(tmp_path / "frozen.mcap").events if e["kind"] == "safety_stop"]
+    assert len(stops) == 1 and stops[0] > 5.0  # after the grasp, not before
+
+
+def test_arm6_mrac_reaches_its_set_point_and_holds_the_payload(tmp_path):
+    """The I-PD MRAC starts bumpless from q0 (not yanked toward q = 0) and settles;
+    measured final errors 0.001-0.018 rad 15 s after the grasp (the base is the slowest)."""
+    res = run(load_config(ARM6_MRAC), tmp_path / "m.mcap")
+    m = analyze(res.log_path)
+    assert all(abs(j["final_error_rad"]) < 0.03 for j in m["joints"]), m["joints"]
+    first = read_log(res.log_path).topics["/controller"]["u"][0]
+    assert np.max(np.abs(first)) < 1.0  # rad/s²: K_I dt (r - x_p) only
+    before = analyze(res.log_path, window="3:5")
+    assert all(j["rms_error_rad"] < 0.015 for j in before["joints"]), before["joints"]
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["controller.phi='paper'"], r"controller\.phi: the paper's N basis \(eq\. 51\) is for one and two joints; "
+                                  r"this arm has 6: use phi = \"regressor\""),
+    (["controller.cp=20.0"], r"controller\.cv: gains make .* not strictly positive real: Re G\(jw\) is not positive "
+                             r"definite at w = .* rad/s for M = "),
+    (["controller.gamma_n=[0.1, 0.2]"], r"controller\.gamma_n: expected 41 values \(one per N parameter: "
+                                        r"upper_arm\.mx, upper_arm\.mz\+, .*, D\.tool_roll\), got 2"),
+    (["controller.m_hat0='cad'"], r"controller\.m_hat0: unknown value 'cad'; expected one of model"),
+])
+def test_arm6_mrac_config_errors(overrides, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(ARM6_MRAC, overrides)
+
+
+def test_two_link_paper_basis_refuses_friction():
+    with pytest.raises(ConfigError, match=r"controller\.friction: D x_v is carried by the regressor basis"):
+        load_config(CONFIGS / "paper" / "fig14_mrac.toml", ["controller.friction=true"])

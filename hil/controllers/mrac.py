@@ -18,12 +18,28 @@ e = x_m - x_p while eq. 46 needs e = x_p - x_m for stable feedback):
     n_hat'    = -k_N Phi(x_p, x_v)^T y,   N_hat = Phi n_hat              (eq. 57)
 
 M_hat is a constant symmetric matrix (the paper treats M as constant while it
-adapts; exact for one joint). Phi holds the gravity columns of the arm model's
-regressor and, for two joints, the Coriolis/centripetal column
-[2 x_v1 x_v2 + x_v2^2, -x_v1^2] whose parameter is -m2 l1 l2 sin(theta_2) (eq. 51;
-eq. 57 as printed lacks the x_v2^2 term). The SPR condition is checked when the
-config is loaded, for every inertia matrix the arm can have, and gains that
-break it are refused. For one joint it reads C_v F_v > C_p M.
+adapts; exact for one joint). Phi, the basis of N_hat, is one of:
+
+* ``phi = "paper"`` (one and two joints, the default there): the gravity columns
+  of the arm model's regressor and, for two joints, the Coriolis/centripetal
+  column [2 x_v1 x_v2 + x_v2^2, -x_v1^2] whose parameter is -m2 l1 l2 sin(theta_2)
+  (eq. 51; eq. 57 as printed lacks the x_v2^2 term).
+* ``phi = "regressor"`` (any number of joints, the default from three): the
+  columns of the arm model's regressor that N = C(x_p, x_v) x_v + g(x_p) touches,
+  Phi = Y(x_p, x_v, x_v, 0), so N_hat = N exactly when n_hat holds the base
+  parameters (with ``friction = true`` also D x_v). This is our extension to
+  arms the paper does not treat: eq. 51's lumped n12 has no unique N-joint
+  analogue, and the regressor makes the N part of w vanish at the true
+  parameters, which is what the hyperstability argument needs of it.
+
+``m_hat0 = "model"`` starts M_hat at the nominal model's H averaged over the
+workspace, ``n_hat0 = "model"`` at the nominal model's parameters (with the
+paper's basis n12 then starts at 0). The SPR condition is checked when the
+config is loaded, for the inertia matrices the arm can have (a lattice over
+theta_2 for two joints, 256 configurations drawn over the joint range from
+three), and gains that break it are refused. For one joint it reads
+C_v F_v > C_p M; for more, uniform C_p / C_v with F_v > (C_p / C_v) M for every
+M is sufficient.
 """
 from __future__ import annotations
 
@@ -36,6 +52,9 @@ from hil.signals import ControlOutput, JointState, Reference
 from hil.table import Table
 
 
+PHI_BASES = ("paper", "regressor")
+
+
 @dataclass(frozen=True)
 class MRACParams:
     K_p: np.ndarray  # 1/s², the reference model's gains (u is an acceleration)
@@ -45,10 +64,12 @@ class MRACParams:
     C_v: np.ndarray
     F_p: np.ndarray  # N·m/rad
     F_v: np.ndarray  # N·m·s/rad
-    k_M: float
-    k_N: float
+    k_M: np.ndarray  # per entry of m_hat (one number: the paper's scalar gain)
+    k_N: np.ndarray  # per entry of n_hat
     m_hat0: np.ndarray  # upper triangle of M_hat, row by row: [m11, m12, ..., m22, ...]
     n_hat0: np.ndarray
+    phi: str  # the basis of N_hat: "paper" or "regressor"
+    friction: bool  # the regressor basis also carries D x_v
 
 
 def _upper(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -56,26 +77,39 @@ def _upper(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def inertia_samples(model, count: int = 73) -> list[np.ndarray]:
-    """H(q) over the arm's configurations (only q2.. matter for a planar chain)."""
+    """H(q) over the arm's configurations. H never depends on q1 (turning the whole arm about
+    its first axis changes no kinetic energy); for a planar pair only theta_2 is left."""
     if model.n == 1:
         return [model.inertia_matrix(np.zeros(1))]
-    return [model.inertia_matrix(np.r_[0.0, np.full(model.n - 1, a)]) for a in np.linspace(-np.pi, np.pi, count)]
+    if model.n == 2:
+        return [model.inertia_matrix(np.array([0.0, a])) for a in np.linspace(-np.pi, np.pi, count)]
+    return [model.inertia_matrix(q) for q in model.configurations(256, seed=46)]
 
 
 def spr_violation(C_p, C_v, F_p, F_v, inertias, omegas=np.logspace(-3, 5, 400)) -> str | None:
     """Why (C_v s + C_p)(M s^2 + F_v s + F_p)^-1 is not strictly positive real for some M; None if it is."""
     Cp, Cv, Fp, Fv = (np.diag(x) for x in (C_p, C_v, F_p, F_v))
+    w = omegas[:, None, None]
     for M in inertias:
         if M.shape == (1, 1) and not C_v[0] * F_v[0] > C_p[0] * M[0, 0]:
             return (f"need C_v F_v > C_p M: {C_v[0]:g} x {F_v[0]:g} = {C_v[0] * F_v[0]:g} "
                     f"is not above {C_p[0]:g} x {M[0, 0]:.4g} (M = {M[0, 0]:.4g} kg·m²)")
-        for w in omegas:
-            G = (Cp + 1j * w * Cv) @ np.linalg.inv(Fp - w * w * M + 1j * w * Fv)
-            herm = 0.5 * (G + G.conj().T)
-            # far above the bandwidth Re G ~ 1/w^2: scale so the test stays meaningful
-            if np.linalg.eigvalsh(herm).min() * max(1.0, w * w) <= 1e-12:
-                return f"Re G(jw) is not positive definite at w = {w:.3g} rad/s for M = {np.round(M, 4).tolist()}"
+        G = (Cp + 1j * w * Cv) @ np.linalg.inv(Fp - w * w * M + 1j * w * Fv)  # every omega at once
+        herm = 0.5 * (G + np.conj(np.swapaxes(G, 1, 2)))
+        # far above the bandwidth Re G ~ 1/w^2: scale so the test stays meaningful
+        low = np.linalg.eigvalsh(herm).min(axis=1) * np.maximum(1.0, omegas ** 2)
+        if np.any(low <= 1e-12):
+            return (f"Re G(jw) is not positive definite at w = {omegas[np.argmax(low <= 1e-12)]:.3g} rad/s "
+                    f"for M = {np.round(M, 4).tolist()}")
     return None
+
+
+def _start(t: Table, key: str, names: list[str], from_model) -> np.ndarray:
+    """An estimate's start: "model" (the nominal arm's values), a number for all, or one per entry."""
+    if isinstance(t.data.get(key), str):
+        t.string(key, choices=("model",))
+        return from_model()
+    return t.per_joint(key, len(names), 0.0, each=f"entry: {', '.join(names)}") if names else np.zeros(0)
 
 
 class MRAC(Controller):
@@ -83,35 +117,54 @@ class MRAC(Controller):
 
     @classmethod
     def parse(cls, t: Table, ctx: ControllerContext) -> MRACParams:
-        n = ctx.n
-        if n > 2:
-            raise t.error("kind", "mrac is implemented for one and two joints (the paper's cases)")
+        n, model = ctx.n, ctx.model
+        phi = t.string("phi", "paper" if n <= 2 else "regressor", choices=PHI_BASES)
+        if phi == "paper" and n > 2:
+            raise t.error("phi", f"the paper's N basis (eq. 51) is for one and two joints; "
+                                 f"this arm has {n}: use phi = \"regressor\"")
+        friction = t.boolean("friction", False)
+        if friction and phi != "regressor":
+            raise t.error("friction", "D x_v is carried by the regressor basis: set phi = \"regressor\"")
         pos = dict(min=0.0, strict_min=True)
         K_p, K_I, K_d = t.per_joint("kp", n, **pos), t.per_joint("ki", n, min=0.0), t.per_joint("kd", n, **pos)
         C_p, C_v = t.per_joint("cp", n, **pos), t.per_joint("cv", n, **pos)
         F_p, F_v = t.per_joint("fp", n, **pos), t.per_joint("fv", n, **pos)
-        why = spr_violation(C_p, C_v, F_p, F_v, inertia_samples(ctx.model))
+        inertias = inertia_samples(model)
+        why = spr_violation(C_p, C_v, F_p, F_v, inertias)
         if why is not None:
             raise t.error("cv", f"gains make (C_v s + C_p)(M s^2 + F_v s + F_p)^-1 not strictly positive real: {why}")
-        m_names = [f"m{i + 1}{j + 1}" for i, j in zip(*_upper(n))]
-        n_count = len(cls._phi_columns(ctx.model)) + (1 if n == 2 else 0)
-        return MRACParams(K_p, K_I, K_d, C_p, C_v, F_p, F_v,
-                          t.number("gamma_m", **pos), t.number("gamma_n", **pos),
-                          t.per_joint("m_hat0", len(m_names), 0.0, each=f"entry: {', '.join(m_names)}"),
-                          t.per_joint("n_hat0", n_count, 0.0, each="N parameter") if n_count else np.zeros(0))
+        iu = _upper(n)
+        m_names = [f"m{i + 1}{j + 1}" for i, j in zip(*iu)]
+        cols, names = cls._phi_columns(model, phi, friction)
+        n_names = names + (["n12"] if phi == "paper" and n == 2 else [])
+        m_hat0 = _start(t, "m_hat0", m_names, lambda: np.mean(inertias, axis=0)[iu])
+        n_hat0 = _start(t, "n_hat0", n_names,
+                        lambda: np.r_[model.parameters(friction)[cols], np.zeros(len(n_names) - len(cols))])
+        k_M = t.per_joint("gamma_m", len(m_names), **pos, each=f"entry: {', '.join(m_names)}")
+        k_N = t.per_joint("gamma_n", len(n_names), **pos, each=f"N parameter: {', '.join(n_names)}") \
+            if n_names else np.zeros(0)
+        return MRACParams(K_p, K_I, K_d, C_p, C_v, F_p, F_v, k_M, k_N, m_hat0, n_hat0, phi, friction)
 
     @staticmethod
-    def _phi_columns(model) -> list[int]:
-        """Indices of the model regressor's gravity columns (nonzero somewhere)."""
-        samples = [model.gravity_regressor(np.full(model.n, a)) for a in np.linspace(-3.0, 3.0, 7)]
-        return [c for c in range(samples[0].shape[1]) if any(np.any(G[:, c] != 0.0) for G in samples)]
+    def _phi_columns(model, phi: str, friction: bool) -> tuple[list[int], list[str]]:
+        """The model regressor's columns N_hat uses (those nonzero somewhere), and their names:
+        the gravity columns for the paper's basis, the columns of Y(q, q', q', 0) for the regressor's."""
+        rng = np.random.default_rng(57)
+        if phi == "paper":
+            samples = [model.gravity_regressor(np.full(model.n, a)) for a in np.linspace(-3.0, 3.0, 7)]
+        else:
+            samples = [model.regressor(q, v, v, np.zeros(model.n), friction)
+                       for q, v in zip(model.configurations(8, seed=57), rng.uniform(-2.0, 2.0, (8, model.n)))]
+        names = model.parameter_names(friction)
+        cols = [c for c in range(samples[0].shape[1]) if any(np.any(Y[:, c] != 0.0) for Y in samples)]
+        return cols, [names[c] for c in cols]
 
     def __init__(self, params: MRACParams, ctx: ControllerContext):
         self.p = params
         self.dt = ctx.dt_s
         self.n = ctx.n
         self.model = ctx.model
-        self.gravity_cols = self._phi_columns(ctx.model)
+        self.cols, _ = self._phi_columns(ctx.model, params.phi, params.friction)
         self.iu = _upper(ctx.n)
         self.m_hat = params.m_hat0.copy()
         self.n_hat = params.n_hat0.copy()
@@ -124,15 +177,17 @@ class MRAC(Controller):
         return M + np.triu(M, 1).T
 
     def Phi(self, x_p: np.ndarray, x_v: np.ndarray) -> np.ndarray:
-        cols = [self.model.gravity_regressor(x_p)[:, self.gravity_cols]]
+        if self.p.phi == "regressor":  # N = C(x_p, x_v) x_v + g(x_p) [+ D x_v] = Phi n
+            return self.model.regressor(x_p, x_v, x_v, np.zeros(self.n), self.p.friction)[:, self.cols]
+        cols = [self.model.gravity_regressor(x_p)[:, self.cols]]
         if self.n == 2:  # eq. 51: N = n12 [2 x_v1 x_v2 + x_v2^2, -x_v1^2]
             cols.append(np.array([[2.0 * x_v[0] * x_v[1] + x_v[1] ** 2], [-x_v[0] ** 2]]))
         return np.hstack(cols)
-
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
         p, x_p, x_v, dt = self.p, state.q, state.qd, self.dt
         if self.x_m is None:
             self.x_m, self.v_m = x_p.copy(), x_v.copy()
+            self.z = self.bumpless_integral(x_p, x_v)
         self.z = self.z + dt * (ref.q_d - x_p)
         u = self.outer_loop(state, ref)
         e, e_dot = x_p - self.x_m, x_v - self.v_m
@@ -147,6 +202,12 @@ class MRAC(Controller):
         self.x_m = self.x_m + dt * self.v_m + 0.5 * dt * dt * u
         self.v_m = self.v_m + dt * u
         return ControlOutput(tau, out)
+
+    def bumpless_integral(self, x_p: np.ndarray, x_v: np.ndarray) -> np.ndarray:
+        """The integral's start value that makes the first u zero: K_p x_p + K_d x_v = K_I z
+        (an arm that does not start at q = 0 is not yanked toward it; 0 where K_I = 0)."""
+        p = self.p
+        return np.divide(p.K_p * x_p + p.K_d * x_v, p.K_I, out=np.zeros(self.n), where=p.K_I > 0)
 
     def outer_loop(self, state: JointState, ref: Reference) -> np.ndarray:
         """u [rad/s²]: I-PD, the integral acts on the error, P and D on the output (eq. 46)."""

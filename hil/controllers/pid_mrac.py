@@ -20,6 +20,9 @@ from hil.signals import JointState, Reference
 
 
 class PIDMRAC(MRAC):
+    def bumpless_integral(self, x_p: np.ndarray, x_v: np.ndarray) -> np.ndarray:
+        return np.zeros(self.n)  # the PID acts on r - x_p, which starts at 0 on a trajectory
+
     def outer_loop(self, state: JointState, ref: Reference) -> np.ndarray:
         p = self.p
         return p.K_p * (ref.q_d - state.q) + p.K_I * self.z + p.K_d * (ref.qd_d - state.qd)

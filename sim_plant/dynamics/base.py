@@ -101,6 +101,16 @@ class ArmModel(ABC):
         zero = np.zeros(self.n)
         return self.regressor(q, zero, zero, zero)
 
+    def position_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lowest and highest q [rad] the arm can take (no limits known: one turn)."""
+        return np.full(self.n, -np.pi), np.full(self.n, np.pi)
+
+    def configurations(self, count: int, seed: int = 0) -> np.ndarray:
+        """``count`` x n joint positions drawn uniformly over :meth:`position_range`, reproducibly
+        (for checks that must hold over the workspace: SPR margins, the Jacobian's scale)."""
+        lo, hi = self.position_range()
+        return np.random.default_rng(seed).uniform(lo, hi, size=(count, self.n))
+
     def tip_position(self, q: np.ndarray) -> np.ndarray:
         """End-effector position x [m] (models with task_dims > 0)."""
         raise NotImplementedError(f"{type(self).__name__} has no task-space kinematics")

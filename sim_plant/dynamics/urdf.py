@@ -307,6 +307,9 @@ class UrdfArm(ArmModel):
     def tip_frame(self) -> str | None:
         return None if self._tip is None else self._model.frames[self._tip].name
 
+    def position_range(self) -> tuple[np.ndarray, np.ndarray]:
+        return (np.array([lim.lower_rad for lim in self.limits]), np.array([lim.upper_rad for lim in self.limits]))
+
     def inertia_matrix(self, q: np.ndarray) -> np.ndarray:
         M = pin.crba(self._model, self._data, self._in(q))
         M[self._lower] = M.T[self._lower]
