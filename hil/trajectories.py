@@ -5,7 +5,7 @@ Joint space (q_d [rad] per joint): ``step`` (set-point), ``one_minus_cos``
 ``sine`` and ``min_jerk`` (point to point, zero velocity and acceleration at both
 ends). Every parameter takes one number per joint or one number for all joints.
 
-Task space (x_d [m] of the end effector in the arm's plane): ``point``, ``line``
+Task space (x_d [m] of the end effector along the model's task axes): ``point``, ``line``
 (minimum-jerk along a straight segment) and ``circle``. The :class:`Reference`
 of a task-space trajectory holds x_d, x_d', x_d''.
 
@@ -128,26 +128,32 @@ class Line(MinJerk):
 
 
 class Circle(Trajectory):
-    """x_d = center + radius [cos(w t + phase), sin(w t + phase)], w = 2 pi frequency."""
+    """x_d = center + radius (cos(w t + phase) e_a + sin(w t + phase) e_b), w = 2 pi frequency,
+    with (a, b) the task axes (x, y) of a planar task space, or ``plane`` of a spatial one."""
 
     space = "task"
+    PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
 
-    def __init__(self, center_m: np.ndarray, radius_m: float, frequency_hz: float, phase_rad: float):
+    def __init__(self, center_m: np.ndarray, radius_m: float, frequency_hz: float, phase_rad: float,
+                 plane: tuple[int, int] = (0, 1)):
         self.center, self.r, self.w, self.phase = center_m, radius_m, 2.0 * math.pi * frequency_hz, phase_rad
+        self.e_a, self.e_b = np.zeros(len(center_m)), np.zeros(len(center_m))
+        self.e_a[plane[0]], self.e_b[plane[1]] = 1.0, 1.0
 
     @classmethod
     def parse(cls, t: Table, n: int) -> Circle:
-        if n != 2:
-            raise t.error("kind", f"a circle needs a planar task space, this arm has {n} task axes")
-        return cls(t.per_joint("center_m", 2, each="task axis"), t.number("radius_m", min=0.0, strict_min=True),
-                   t.number("frequency_hz", min=0.0), t.number("phase_rad", 0.0))
+        if n not in (2, 3):
+            raise t.error("kind", f"a circle needs a planar or spatial task space, this arm has {n} task axes")
+        plane = cls.PLANES[t.string("plane", "xy", choices=cls.PLANES)] if n == 3 else (0, 1)
+        return cls(t.per_joint("center_m", n, each="task axis"), t.number("radius_m", min=0.0, strict_min=True),
+                   t.number("frequency_hz", min=0.0), t.number("phase_rad", 0.0), plane)
 
     def sample(self, t_s: float) -> Reference:
         a = self.w * t_s + self.phase
         c, s = math.cos(a), math.sin(a)
         r, w = self.r, self.w
-        return Reference(self.center + r * np.array([c, s]), r * w * np.array([-s, c]),
-                         -r * w * w * np.array([c, s]))
+        return Reference(self.center + r * (c * self.e_a + s * self.e_b), r * w * (c * self.e_b - s * self.e_a),
+                         -r * w * w * (c * self.e_a + s * self.e_b))
 
 
 def _min_jerk(tau: float) -> tuple[float, float, float]:

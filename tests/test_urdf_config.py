@@ -164,3 +164,121 @@ def test_arm6_mrac_config_errors(overrides, message):
 def test_two_link_paper_basis_refuses_friction():
     with pytest.raises(ConfigError, match=r"controller\.friction: D x_v is carried by the regressor basis"):
         load_config(CONFIGS / "paper" / "fig14_mrac.toml", ["controller.friction=true"])
+
+
+# -- the operational-space law on a redundant arm (6 joints, 3 task axes) -------------------
+
+ARM6_OS = CONFIGS / "arm6_operational_space.toml"
+
+
+def test_arm6_tool_traces_a_circle_in_space_and_carries_the_payload(tmp_path):
+    """Measured: 1.5-3 mm rms on a 10 cm circle, before and after the 1 kg grasp."""
+    res = run(load_config(ARM6_OS), tmp_path / "os6.mcap")
+    for window in ("2:5", "6:10"):
+        axes = analyze(res.log_path, window=window)["task_axes"]
+        assert [a["name"] for a in axes] == ["x", "y", "z"]
+        assert all(a["rms_error_m"] < 0.005 for a in axes), (window, axes)
+    log = read_log(res.log_path)
+    x, c = log.topics["/controller"]["x_m"], log.topics["/controller"]
+    assert np.ptp(x[:, 0]) > 0.09 and np.ptp(x[:, 1]) > 0.09 and np.ptp(x[:, 2]) < 0.03  # a horizontal circle
+    assert not c["holding"].any() and np.all(np.isfinite(log.topics["/command"]["torque_nm"]))
+    assert c["a_hat"].shape[1] == 36
+
+
+def test_redundancy_moves_the_self_motion_to_its_rest_posture_while_the_tool_holds_still(tmp_path):
+    """tool_roll does not move tool0 (its Jacobian column is zero); the elbow can fold only as far
+    as the shoulder and wrist can compensate: the posture goes to its rest within the null space."""
+    cfg0 = load_config(ARM6_OS)
+    q0 = np.array(cfg0.plant.q0_rad)
+    x0 = cfg0.model.tip_position(q0)
+    q_rest = q0 + np.array([0.0, 0.0, 0.15, 0.0, 0.0, 0.3])
+    # without Coulomb friction: the law has no term for it, and the tool's 0.01 N·m against the
+    # posture stiffness K_null k_null = 0.02 N·m/rad would leave a dead band of half a radian
+    over = ["loop.duration_s=6", "plant.payload.at_s=100.0", "plant.coulomb=0.0", f"trajectory={{kind='point', target_m={x0.tolist()}}}",
+            f"controller.q_rest_rad={q_rest.tolist()}"]
+    log = read_log(run(load_config(ARM6_OS, over), tmp_path / "null.mcap").log_path)
+    q = log.topics["/joint_state"]["position_rad"]
+    x = log.topics["/controller"]["x_m"]
+    assert abs(q[-1, 5] - q_rest[5]) < 0.02, q[-1]  # the pure null-space joint reached its rest
+    # at rest q_r' = N nu = 0: the posture error has no null-space part left (the elbow's
+    # share is what the tool's position allows), and the posture is nearer its rest than at the start
+    J = cfg0.model.jacobian(q[-1])
+    N = np.eye(6) - np.linalg.pinv(J) @ J
+    assert np.linalg.norm(N @ (q[-1] - q_rest)) < 0.005, N @ (q[-1] - q_rest)
+    assert np.linalg.norm(q[-1] - q_rest) < 0.5 * np.linalg.norm(q0 - q_rest)
+    assert np.max(np.linalg.norm(x - x0, axis=1)) < 0.005  # while the tool stayed put
+
+
+def _arm6_redundant_law(dt, **keys):
+    from hil.controllers import ControllerContext
+    from hil.controllers.operational_space import OperationalSpace
+    from hil.table import Table
+    from sim_plant.dynamics.urdf import UrdfArm
+    arm = UrdfArm.from_urdf(CONFIGS / "urdf" / "arm6.urdf", load_config(ARM6_OS).joint_names, 9.81,
+                            viscous=0.0, coulomb=0.0, task_axes="xyz")
+    keys = {"lambda": 6.0, "kd": 20.0, "gamma": 0.001, "a_hat0": arm.parameters().tolist(),
+            "null_kd": [1.5, 3.0, 1.5, 0.03, 0.05, 0.01], "null_kp": 2.0} | keys
+    ctx = ControllerContext(6, dt, np.full(6, np.inf), arm)
+    return arm, OperationalSpace(OperationalSpace.parse(Table(keys, "controller", "t"), ctx), ctx)
+
+
+def test_redundant_reference_acceleration_is_the_derivative_of_the_reference_velocity():
+    """q_r'' (with J^+' and N') against a central difference of q_r' along a moving arm."""
+    arm, law = _arm6_redundant_law(1e-3, q_rest_rad=[0.3, 0.2, 1.2, -0.4, 0.1, 0.5])
+    q0, A, w = np.array([0.1, 0.5, 0.8, 0.2, 0.5, 0.1]), np.array([0.3, 0.2, 0.3, 0.5, 0.4, 0.6]), 1.7
+    q, qd = (lambda t: q0 + A * np.sin(w * t)), (lambda t: A * w * np.cos(w * t))
+    x_r_dot = lambda t: np.array([0.1 * np.cos(2 * t), 0.05 * np.sin(3 * t), -0.02 * t])
+    x_r_ddot = lambda t: np.array([-0.2 * np.sin(2 * t), 0.15 * np.cos(3 * t), -0.02])
+
+    def refs(t):
+        J, J_dot = arm.jacobian(q(t)), arm.jacobian_dot(q(t), qd(t))
+        return law._redundant_references(q(t), qd(t), J, J_dot, x_r_dot(t), x_r_ddot(t))
+
+    h = 1e-5
+    for t in (0.0, 0.4, 1.3):
+        q_r_dot, q_r_ddot, N = refs(t)
+        numeric = (refs(t + h)[0] - refs(t - h)[0]) / (2 * h)
+        np.testing.assert_allclose(q_r_ddot, numeric, atol=1e-6 * max(1.0, np.abs(numeric).max()))
+        J = arm.jacobian(q(t))
+        np.testing.assert_allclose(J @ q_r_dot, x_r_dot(t), atol=1e-12)  # the task part is exact
+        np.testing.assert_allclose(J @ N, 0.0, atol=1e-12)  # and the posture pull does not move the tip
+
+
+def test_redundant_operational_space_V_is_non_increasing_on_a_matched_model():
+    """V = 1/2 S_q^T H S_q + 1/2 a~^T P^-1 a~ with V' = -S^T K_D S - |N S_q|^2 (frictionless arm6)."""
+    from test_adaptive import _assert_non_increasing_to_integration_tolerance, _rk4
+    from hil.signals import JointState
+    from hil.trajectories import Circle
+    q_start = np.array([0.0, 0.5, 0.8, 0.0, 0.5, 0.0])
+
+    def V_at(dt):
+        # a rest posture off the start, so that the null-space pull (and its N') is exercised
+        arm, ctrl = _arm6_redundant_law(dt, q_rest_rad=[0.0, 0.45, 0.9, 0.1, 0.4, 0.3])
+        traj = Circle(arm.tip_position(q_start) - [0.05, 0.0, 0.0], 0.05, 0.2, 0.0, (0, 1))
+        q, qd, V = q_start.copy(), np.full(6, 0.2), []  # start off the reference: S_q != 0
+        for k in range(int(0.6 / dt)):
+            out = ctrl.update(JointState(q, qd, np.zeros(6), np.zeros(6)), traj.sample(k * dt))
+            V.append(out.internals["V"])
+            q, qd = _rk4(arm, q, qd, out.tau, dt)
+        return np.array(V)
+
+    _assert_non_increasing_to_integration_tolerance(V_at, converged=0.5)
+
+
+@pytest.mark.parametrize("path, overrides, message", [
+    (ARM6_OS, ["controller.null_kd=0.0"], r"controller\.null_kd: must be > 0"),
+    (ARM6_OS, ["trajectory.plane='ab'"], r"trajectory\.plane: unknown value 'ab'; expected one of xy, xz, yz"),
+    (CONFIGS / "two_link_operational_space.toml", ["controller.null_kp=1.0"],
+     r"controller\.null_kp: only for a redundant arm \(more joints than task axes\); this one has 2 joints and 2"),
+])
+def test_redundant_operational_space_config_errors(path, overrides, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(path, overrides)
+
+
+def test_operational_space_needs_the_null_space_damping_on_a_redundant_arm(tmp_path):
+    text = ARM6_OS.read_text().replace("null_kd = ", "# null_kd = ")
+    path = tmp_path / "no_null.toml"
+    path.write_text(text.replace('urdf = "urdf/arm6.urdf"', f'urdf = "{CONFIGS / "urdf" / "arm6.urdf"}"'))
+    with pytest.raises(ConfigError, match=r"controller\.null_kd: missing \(required\)"):
+        load_config(path)

@@ -15,7 +15,23 @@ q_r'' = J^-1 (x_r'' - J' q_r'),
 
     y = J^-T Y(q, q', q_r', q_r''),   so  tau = Y a_hat - J^T K_D S  and  a_hat' = -P Y^T J^-1 S.
 
-Near a singular configuration J^-1 does not exist. When |det J| drops below
+Redundant arms (more joints than task axes; our extension, the paper treats a
+square J): with J^+ = J^T (J J^T)^-1 and the null-space projector N = I - J^+ J,
+
+    q_r'  = J^+ x_r' + N nu,   nu = -k_null (q - q_rest)                  (a posture pull in the null space)
+    q_r'' = d/dt q_r' = J^+' x_r' + J^+ x_r'' + N' nu + N nu'
+            J^+' = -J^+ J' J^+ + N J'^T (J J^T)^-1,   N' = -(J^+' J + J^+ J')
+    S_q   = q' - q_r'  (so J S_q = S, the task-space S above)
+    tau   = Y a_hat - J^T K_D S - N K_null N S_q,   a_hat' = -P Y^T S_q
+
+V = 1/2 S_q^T H S_q + 1/2 a~^T P^-1 a~ then has V' = -S^T K_D S - |N S_q|^2_K_null,
+negative definite in S_q while J has full rank: the task converges as for a square
+arm and the self-motion follows nu instead of drifting. For a square J, J^+ = J^-1,
+N = 0 and the law is the one above. ``q_rest_rad`` defaults to the configuration
+of the first tick.
+
+Near a singular configuration J^-1 (J^+) does not exist. When |det J| (for a
+redundant arm Yoshikawa's manipulability sqrt(det J J^T), logged as det_J) drops below
 ``singularity_margin`` times its largest value over the workspace the law
 raises a ``singularity`` event and holds where it is, in joint space:
 tau = g_hat(q) - K_hold_p (q - q_hold) - K_hold_d q' (the estimated gravity and a
@@ -47,6 +63,9 @@ class OperationalSpaceParams:
     K_hold_d: np.ndarray  # N·m·s/rad, per joint
     resume_distance_m: float
     robust: RobustAdaptation
+    K_null: np.ndarray | None  # N·m·s/rad per joint, redundant arms only
+    k_null: float  # 1/s, the posture pull
+    q_rest: np.ndarray | None  # rad; None: the first tick's q
 
 
 class OperationalSpace(Controller):
@@ -56,9 +75,15 @@ class OperationalSpace(Controller):
     @classmethod
     def parse(cls, t: Table, ctx: ControllerContext) -> OperationalSpaceParams:
         dims = ctx.model.task_dims
-        if dims != ctx.n:
-            raise t.error("kind", f"operational_space needs as many task axes as joints "
-                                  f"(a square Jacobian); the model has {dims} axes and {ctx.n} joints")
+        if dims > ctx.n:
+            raise t.error("kind", f"operational_space needs at least as many joints as task axes; "
+                                  f"the model has {dims} axes and {ctx.n} joints")
+        redundant = dims < ctx.n
+        if not redundant:
+            for key in ("null_kd", "null_kp", "q_rest_rad"):
+                if key in t.data:
+                    raise t.error(key, f"only for a redundant arm (more joints than task axes); "
+                                       f"this one has {ctx.n} joints and {dims} task axes")
         names = ctx.model.parameter_names()
         each = f"parameter: {', '.join(names)}"
         return OperationalSpaceParams(
@@ -70,7 +95,10 @@ class OperationalSpace(Controller):
             t.per_joint("hold_kp", ctx.n, 10.0, min=0.0),
             t.per_joint("hold_kd", ctx.n, 1.0, min=0.0),
             t.number("resume_distance_m", 0.01, min=0.0, strict_min=True),
-            RobustAdaptation.parse(t, names))
+            RobustAdaptation.parse(t, names),
+            t.per_joint("null_kd", ctx.n, min=0.0, strict_min=True) if redundant else None,
+            t.number("null_kp", 1.0, min=0.0) if redundant else 0.0,
+            t.per_joint("q_rest_rad", ctx.n, None) if redundant else None)
 
     def __init__(self, params: OperationalSpaceParams, ctx: ControllerContext):
         self.p = params
@@ -79,9 +107,15 @@ class OperationalSpace(Controller):
         self.a = ctx.model.parameters()
         self.adaptation = Adaptation(params.P, params.a_hat0, params.robust, ctx.dt_s)
         self.P_inv = 1.0 / params.P
+        self.redundant = ctx.model.task_dims < ctx.n
+        self.q_rest = params.q_rest
         # the largest |det J| over the arm's configurations sets the scale of "near singular"
-        grid = np.linspace(-np.pi, np.pi, 181)
-        det_max = max(abs(np.linalg.det(ctx.model.jacobian(np.r_[0.0, np.full(ctx.n - 1, g)]))) for g in grid)
+        if ctx.n <= 2:  # a planar pair: det J depends on theta_2 only
+            grid = np.linspace(-np.pi, np.pi, 181)
+            samples = [np.r_[0.0, np.full(ctx.n - 1, g)] for g in grid]
+        else:
+            samples = ctx.model.configurations(512, seed=21)
+        det_max = max(abs(self.det(ctx.model.jacobian(q))) for q in samples)
         self.det_enter = params.singularity_margin * det_max
         self.det_leave = 2.0 * self.det_enter
         self.holding = False
@@ -90,10 +124,16 @@ class OperationalSpace(Controller):
     def notify(self, kind: str) -> None:
         self.adaptation.notify(kind)
 
+    def det(self, J: np.ndarray) -> float:
+        """det J, or sqrt(det J J^T) for a redundant arm (0 where J loses rank)."""
+        return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0))) if self.redundant else float(np.linalg.det(J))
+
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
         q, qd, model = state.q, state.qd, self.model
+        if self.q_rest is None:
+            self.q_rest = q.copy()
         J = model.jacobian(q)
-        det_J = float(np.linalg.det(J))
+        det_J = self.det(J)
         x = model.tip_position(q)
         S_x, x_r_dot, x_r_ddot, tracking_error = self.task_references(state, ref, x, J @ qd)
         events = self._singularity_guard(q, det_J, tracking_error)
@@ -115,14 +155,33 @@ class OperationalSpace(Controller):
 
     def _track(self, q, qd, J, S_x, x_r_dot, x_r_ddot):
         """tau = J^T (y a_hat - K_D S) = Y a_hat - J^T K_D S; a_hat' = -P Y^T J^-1 S (eq. 26, 21, 30)."""
-        q_r_dot = np.linalg.solve(J, x_r_dot)
-        q_r_ddot = np.linalg.solve(J, x_r_ddot - self.model.jacobian_dot(q, qd) @ q_r_dot)
+        J_dot = self.model.jacobian_dot(q, qd)
+        if self.redundant:
+            q_r_dot, q_r_ddot, N = self._redundant_references(q, qd, J, J_dot, x_r_dot, x_r_ddot)
+            S_q = qd - q_r_dot
+            damping = J.T @ (self.p.K_D * S_x) + N @ (self.p.K_null * (N @ S_q))
+        else:
+            q_r_dot = np.linalg.solve(J, x_r_dot)
+            q_r_ddot = np.linalg.solve(J, x_r_ddot - J_dot @ q_r_dot)
+            S_q = np.linalg.solve(J, S_x)  # = q' - q_r'
+            damping = J.T @ (self.p.K_D * S_x)
         Y = self.model.regressor(q, qd, q_r_dot, q_r_ddot)
         a_hat = self.adaptation.a_hat
-        tau = Y @ a_hat - J.T @ (self.p.K_D * S_x)
-        S_q = np.linalg.solve(J, S_x)  # = q' - q_r'
+        tau = Y @ a_hat - damping
         self.adaptation.step(Y.T @ S_q)
         return tau, S_q, a_hat
+
+    def _redundant_references(self, q, qd, J, J_dot, x_r_dot, x_r_ddot):
+        """q_r', q_r'' and N for more joints than task axes (see the module docstring)."""
+        A_inv = np.linalg.inv(J @ J.T)
+        J_pinv = J.T @ A_inv
+        N = np.eye(len(q)) - J_pinv @ J
+        J_pinv_dot = -J_pinv @ J_dot @ J_pinv + N @ J_dot.T @ A_inv
+        N_dot = -(J_pinv_dot @ J + J_pinv @ J_dot)
+        nu, nu_dot = -self.p.k_null * (q - self.q_rest), -self.p.k_null * qd
+        q_r_dot = J_pinv @ x_r_dot + N @ nu
+        q_r_ddot = J_pinv_dot @ x_r_dot + J_pinv @ x_r_ddot + N_dot @ nu + N @ nu_dot
+        return q_r_dot, q_r_ddot, N
 
     def _hold(self, q, qd, J):
         """Estimated gravity, Y(q, q', 0, 0) a_hat = g_hat(q), plus a joint PD about q_hold."""
