@@ -11,6 +11,11 @@ for configs/urdf/arm6.urdf (6 joints, 36 base parameters):
                        (regressor, tau = Y a_hat - K_D S, V with H(q), a_hat step), built
                        as parse_config builds it: SlotineLi.parse on a [controller] table
                        and a ControllerContext(n, dt, torque_limits, model)
+* MRAC.update(), PIDMRAC.update()  the hyperstability laws on the same arm, from
+                       configs/arm6_mrac.toml / arm6_pid_mrac.toml (N_hat on the regressor
+                       basis, 41 parameters; M_hat 21 entries)
+* OperationalSpace.update()  the task-space law in its redundant form (3 task axes,
+                       6 joints), from configs/arm6_operational_space.toml
 * acceleration()       the plant's cost per RK4 stage (ABA plus friction)
 * inertia_matrix()     (part of the law's V)
 
@@ -29,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.controllers import ControllerContext
+from hil.config import load_config
+from hil.controllers import CONTROLLERS, ControllerContext
 from hil.controllers.slotine_li import SlotineLi
 from hil.signals import JointState, Reference
 from hil.table import Table
@@ -67,6 +73,12 @@ def slotine_li(model, n: int, friction: bool) -> SlotineLi:
     return SlotineLi(SlotineLi.parse(table, ctx), ctx)
 
 
+def configured_law(name: str):
+    """The controller of a shipped config, built as the runner builds it."""
+    cfg = load_config(ROOT / "configs" / f"{name}.toml")
+    return CONTROLLERS[cfg.controller_kind](cfg.controller_params, cfg.controller_context)
+
+
 def cases(calls: int, seed: int = 1):
     rng = np.random.default_rng(seed)
     arm6 = UrdfArm.from_urdf(ROOT / "configs" / "urdf" / "arm6.urdf", ARM6_JOINTS, 9.81, task_axes="xyz")
@@ -82,6 +94,18 @@ def cases(calls: int, seed: int = 1):
             zero = np.zeros(n)
             ticks = [(JointState(q, v, zero, zero.astype(int)), Reference(r, a, a)) for q, v, r, a in states]
             yield label, f"SlotineLi.update() friction={friction}", timed(law.update, ticks)
+        if model is arm6:
+            for config in ("arm6_mrac", "arm6_pid_mrac", "arm6_operational_space"):
+                law = configured_law(config)
+                if config.endswith("space"):  # near the config's posture, away from singularities
+                    q0 = np.array([0.0, 0.5, 0.8, 0.0, 0.5, 0.0])
+                    ticks = [(JointState(q0 + 0.2 * q / 2, 0.1 * v, zero, zero.astype(int)),
+                              Reference(law.model.tip_position(q0 + 0.2 * r / 2), 0.05 * a[:3], 0.05 * a[3:]))
+                             for q, v, r, a in states]
+                else:
+                    ticks = [(JointState(q, 0.1 * v, zero, zero.astype(int)), Reference(r, 0.1 * a, 0.1 * a))
+                             for q, v, r, a in states]
+                yield label, f"{type(law).__name__}.update() ({config}.toml)", timed(law.update, ticks)
         yield label, "acceleration()", timed(model.acceleration, [s[:3] for s in states])
         yield label, "inertia_matrix()", timed(model.inertia_matrix, [s[:1] for s in states])
         if model.task_dims:

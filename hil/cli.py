@@ -32,12 +32,14 @@ def format_summary(m: dict) -> str:
     tol_text = ", ".join(f"{x:.4g}" for x in tol) if isinstance(tol, list) else f"{tol:.4g}"
     lines = [f"{m['ticks']} ticks, {m['duration_s']:.3f} s at {m['rate_hz']:g} Hz ({m['clock']}), "
              f"controller {m['controller']}, tolerance {tol_text} {m['tolerance_unit']}",
-             f"{'':<16}{'rms err':>10}{'max err':>10}{'final err':>11}{'settle [s]':>11}"]
+             ""]
     rows = [(r, "rad") for r in m["joints"]] if m["task_axes"] is None else \
         [(r, next(k for k in r if k.startswith("rms_error_"))[len("rms_error_"):]) for r in m["task_axes"]]
-    for r, unit in rows:
-        label = f"{r['name']} [{'N' if unit == 'n' else unit}]"
-        lines.append(f"{label:<16}{_fmt(r[f'rms_error_{unit}'], '10.5f')}{_fmt(r[f'max_error_{unit}'], '10.5f')}"
+    labels = [f"{r['name']} [{'N' if unit == 'n' else unit}]" for r, unit in rows]
+    width = max([16] + [len(label) + 1 for label in labels])
+    lines[-1] = f"{'':<{width}}{'rms err':>10}{'max err':>10}{'final err':>11}{'settle [s]':>11}"
+    for (r, unit), label in zip(rows, labels):
+        lines.append(f"{label:<{width}}{_fmt(r[f'rms_error_{unit}'], '10.5f')}{_fmt(r[f'max_error_{unit}'], '10.5f')}"
                      f"{_fmt(r[f'final_error_{unit}'], '11.5f')}{_fmt(r['settling_time_s'], '11.3f')}")
     lines.append("rms torque [N·m]  " + "  ".join(f"{j['name']} {_fmt(j['rms_torque_nm'], '.4f')}"
                                                   for j in m["joints"]))

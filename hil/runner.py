@@ -87,7 +87,7 @@ class Progress:
             self.stream.flush()
 
 
-def run(cfg: Config, out: Path | None = None, progress: bool = False, announce=None,
+def run(cfg: Config, out: Path | str | None = None, progress: bool = False, announce=None,
         result: LoopResult | None = None, plant_hook=None, live_port: int | None = None) -> RunResult:
     """Run the loop for ``cfg``. However it ends, every driver gets its stop action
     and leaves torque mode, the simulated plant stops, and the log is closed.
@@ -95,7 +95,7 @@ def run(cfg: Config, out: Path | None = None, progress: bool = False, announce=N
     enabled. ``result`` (optional) counts the ticks even when the run raises;
     ``plant_hook(plant)`` sees an in-process simulated plant (tests, the fault matrix).
     ``live_port``: also stream the log's channels to Foxglove on 127.0.0.1 (:mod:`hil.live`)."""
-    log_path = out or cfg.log.path or default_log_path(cfg)
+    log_path = Path(out or cfg.log.path or default_log_path(cfg))
     period = cfg.loop.period_s
     lockstep = cfg.loop.clock == "lockstep"
     if lockstep and not cfg.plant.simulated:

@@ -182,6 +182,22 @@ def test_paper_figure_11_mrac_and_pid_mrac(tmp_path):
     assert m["pid_mrac"][0] < m["mrac"][0]
 
 
+def test_the_regressor_basis_on_the_papers_two_joint_arm_settles_like_the_papers(tmp_path):
+    """fig14_mrac.toml with N_hat on the model's regressor (the basis of arms with more joints)
+    instead of eq. 51's lumped n12: measured settling 18.8 / 14.4 s (paper's basis) and
+    18.7 / 14.0 s (regressor), final errors under 0.005 rad either way."""
+    settle = {}
+    for phi in ("paper", "regressor"):
+        path = run(load_config(PAPER / "fig14_mrac.toml", ["loop.duration_s=25", f"controller.phi='{phi}'"]),
+                   tmp_path / f"{phi}.mcap").log_path
+        joints = analyze(path)["joints"]
+        assert all(abs(j["final_error_rad"]) < 0.005 for j in joints), (phi, joints)
+        settle[phi] = np.array([j["settling_time_s"] for j in joints])
+        n_hat = read_log(path).topics["/controller"]["n_hat"]
+        assert n_hat.shape[1] == (1 if phi == "paper" else 2)  # n12, or a3 and a4, the ones C(q, q') holds
+    np.testing.assert_allclose(settle["regressor"], settle["paper"], rtol=0.1)
+
+
 def test_paper_figure_11_pid_cannot_hold_this_plant(tmp_path):
     """K_p = 5 is below the gravity stiffness m g l sin(1 rad) = 8.25 N·m/rad at the target:
     linearised there, M s^3 + K_d s^2 + (K_p - m g l sin 1) s + K_i has a negative
