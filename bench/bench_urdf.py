@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.config import load_config
-from hil.controllers import CONTROLLERS, ControllerContext
+from hil.controllers import ControllerContext
 from hil.controllers.slotine_li import SlotineLi
 from hil.signals import JointState, Reference
 from hil.table import Table
@@ -75,8 +75,7 @@ def slotine_li(model, n: int, friction: bool) -> SlotineLi:
 
 def configured_law(name: str):
     """The controller of a shipped config, built as the runner builds it."""
-    cfg = load_config(ROOT / "configs" / f"{name}.toml")
-    return CONTROLLERS[cfg.controller_kind](cfg.controller_params, cfg.controller_context)
+    return load_config(ROOT / "configs" / f"{name}.toml").build_controller()
 
 
 def cases(calls: int, seed: int = 1):

@@ -25,7 +25,7 @@ from firmware_bridge.bus_budget import MAX_LOAD, BusLoad, bus_load, frame_bits
 from firmware_bridge.protocols import PROTOCOLS, MotorDriver
 from firmware_bridge.protocols.force_sensor import ForceSensor
 from firmware_bridge.serial_board import HspJoint, serial_load
-from hil.controllers import CONTROLLERS, ControllerContext
+from hil.controllers import CONTROLLERS, Controller, ControllerContext
 from hil.table import ConfigError, Table
 from hil.trajectories import TRAJECTORIES, Trajectory
 from sim_plant.dynamics import MODELS, Link
@@ -185,6 +185,10 @@ class Config:
         """The configured arm model (the plant's, and the model-based controllers' nominal one)."""
         return self.controller_context.model
 
+    def build_controller(self) -> Controller:
+        """A fresh controller of ``[controller]`` (its estimates and integrators at their start)."""
+        return CONTROLLERS[self.controller_kind](self.controller_params, self.controller_context)
+
 
 def apply_overrides(raw: dict, overrides: list[str], source: str) -> None:
     """Apply ``key.path=value`` strings (value in TOML syntax; bare words are strings;
@@ -280,7 +284,8 @@ def parse_config(raw: dict, source: Path) -> Config:
     kind = ct.string("kind", choices=CONTROLLERS)
     torque_limits = np.array([j.torque_limit_nm for j in joints])
     ctx = ControllerContext(n, loop.period_s, torque_limits, plant.build_model(),
-                            force_sensors=sum(s.kind == "force" for s in sensors))
+                            force_sensors=sum(s.kind == "force" for s in sensors),
+                            payload_kg=plant.payload.mass if plant.payload is not None else 0.0)
     params = CONTROLLERS[kind].parse(ct, ctx)
     ct.done()
     tt = root.table("trajectory", required=True)
@@ -333,9 +338,12 @@ def _plant(t: Table, n: int, joint_names: list[str], source: Path) -> PlantConfi
     urdf = None
     if model == "urdf":  # the arm from its URDF: no [[plant.links]]
         path = Path(t.string("urdf"))
+        axes = t.string("task_axes", "")
+        if list(axes) != sorted(set(axes)):  # the task coordinates, trajectories and logged axes follow this order
+            raise t.error("task_axes", f"give distinct axes in x, y, z order (e.g. \"xz\"), got {axes!r}")
         urdf = UrdfSpec(path if path.is_absolute() else source.parent / path, joint_names,
                         t.per_joint("viscous", n, None, min=0.0), t.per_joint("coulomb", n, None, min=0.0),
-                        t.string("tip_frame", None), t.string("task_axes", ""))
+                        t.string("tip_frame", None), axes)
         link_tables = []
     else:
         link_tables = t.tables("links", required=True)

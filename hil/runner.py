@@ -26,7 +26,6 @@ from hil.arm import ArmIO
 from hil.clock import LockstepClock, RealtimeClock
 from firmware_bridge.serial_board import SerialBoardLink
 from hil.config import SERIAL_BOARD, Config, ConfigError
-from hil.controllers import CONTROLLERS
 from hil.log import McapLog
 from hil.loop import LoopResult, run_loop
 from hil.safety import SafetyLayer, SafetyLimits
@@ -109,7 +108,7 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         arm = ArmIO(links, joint_slots(cfg), cfg.joint_names,
                     {i: j.stop_damping_nm_s_rad for i, j in enumerate(cfg.joints) if j.stop == "damping"})
         clock = LockstepClock(period, plant.step_to) if lockstep else RealtimeClock(period)
-        controller = CONTROLLERS[cfg.controller_kind](cfg.controller_params, cfg.controller_context)
+        controller = cfg.build_controller()
         slow = [f for f in cfg.faults if f.kind == "slow_controller"]
         if slow:
             controller = SlowController(controller, slow, period)

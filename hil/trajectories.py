@@ -144,6 +144,8 @@ class Circle(Trajectory):
     def parse(cls, t: Table, n: int) -> Circle:
         if n not in (2, 3):
             raise t.error("kind", f"a circle needs a planar or spatial task space, this arm has {n} task axes")
+        if n == 2 and "plane" in t.data:
+            raise t.error("plane", "only for a spatial (3-axis) task space; a planar one's circle lies in its plane")
         plane = cls.PLANES[t.string("plane", "xy", choices=cls.PLANES)] if n == 3 else (0, 1)
         return cls(t.per_joint("center_m", n, each="task axis"), t.number("radius_m", min=0.0, strict_min=True),
                    t.number("frequency_hz", min=0.0), t.number("phase_rad", 0.0), plane)

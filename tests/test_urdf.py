@@ -42,7 +42,14 @@ def _full_regressor(arm, q, v, a):
     return pin.computeJointTorqueRegressor(arm.pinocchio_model, arm.pinocchio_model.createData(), q, v, a)
 
 
-ARMS = {"arm6": _arm6, "two_link": _two_link_urdf}
+def _arm7(**kw):
+    """A 7-DOF chain (tests/vectors/arm7.urdf): the same code on a redundant arm of a third shape."""
+    kw.setdefault("task_axes", "xyz")
+    return UrdfArm.from_urdf(Path(__file__).parent / "vectors" / "arm7.urdf", [f"joint{i}" for i in range(1, 8)],
+                             9.81, **kw)
+
+
+ARMS = {"arm6": _arm6, "two_link": _two_link_urdf, "arm7": _arm7}
 
 
 # -- (a) the regressor identity ------------------------------------------------

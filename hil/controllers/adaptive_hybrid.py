@@ -67,7 +67,7 @@ class AdaptiveHybrid(OperationalSpace):
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
         q, qd, model, n = state.q, state.qd, self.model, self.n
         J = model.jacobian(q)
-        det_J = float(np.linalg.det(J))
+        det_J = self.det(J)
         x, x_dot = model.tip_position(q), J @ qd
         S_x, x_r_dot, x_r_ddot, s_tilde = self.task_references(state, ref, x, x_dot)
         events = self._singularity_guard(q, det_J, s_tilde)

@@ -22,6 +22,7 @@ class ControllerContext:
     torque_limit_nm: np.ndarray  # per joint, as the safety layer enforces it
     model: Any = None  # the nominal arm model (sim_plant.dynamics.ArmModel)
     force_sensors: int = 0  # force sensors configured; JointState.force_n holds 3 values per sensor
+    payload_kg: float = 0.0  # the payload the config attaches at the tip ([plant.payload] mass; 0: none)
 
 
 class Controller(ABC):

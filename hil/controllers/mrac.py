@@ -30,14 +30,19 @@ adapts; exact for one joint). Phi, the basis of N_hat, is one of:
   parameters (with ``friction = true`` also D x_v). This is our extension to
   arms the paper does not treat: eq. 51's lumped n12 has no unique N-joint
   analogue, and the regressor makes the N part of w vanish at the true
-  parameters, which is what the hyperstability argument needs of it.
+  parameters. The (M_hat - M(q)) u part does not vanish for any constant M_hat
+  once M depends on q (two joints and more, as in the paper), and M(q) makes
+  the linear block time-varying, which Popov's theorem does not cover: for
+  more than one joint the SPR check on the sampled M is a design check, not a
+  proof, and the arm's behaviour is what the tests measure.
 
 ``m_hat0 = "model"`` starts M_hat at the nominal model's H averaged over the
 workspace, ``n_hat0 = "model"`` at the nominal model's parameters (with the
 paper's basis n12 then starts at 0). The SPR condition is checked when the
 config is loaded, for the inertia matrices the arm can have (a lattice over
 theta_2 for two joints, 256 configurations drawn over the joint range from
-three), and gains that break it are refused. For one joint it reads
+three), without and with ``payload_kg`` at the tip (default: the config's
+[plant.payload] mass), and gains that break it are refused. For one joint it reads
 C_v F_v > C_p M; for more, uniform C_p / C_v with F_v > (C_p / C_v) M for every
 M is sufficient.
 """
@@ -70,20 +75,26 @@ class MRACParams:
     n_hat0: np.ndarray
     phi: str  # the basis of N_hat: "paper" or "regressor"
     friction: bool  # the regressor basis also carries D x_v
+    columns: list[int]  # the model regressor's columns in Phi
 
 
 def _upper(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(n)
 
 
-def inertia_samples(model, count: int = 73) -> list[np.ndarray]:
-    """H(q) over the arm's configurations. H never depends on q1 (turning the whole arm about
-    its first axis changes no kinetic energy); for a planar pair only theta_2 is left."""
+def inertia_samples(model, count: int = 73, payload_kg: float = 0.0) -> list[np.ndarray]:
+    """H(q) over the arm's configurations, without and (``payload_kg`` > 0) with the payload at
+    the tip. H never depends on q1 (turning the whole arm about its first axis changes no
+    kinetic energy); for a planar pair only theta_2 is left."""
+    arms = [model] + ([model.with_tip_mass(payload_kg)] if payload_kg > 0 else [])
     if model.n == 1:
-        return [model.inertia_matrix(np.zeros(1))]
-    if model.n == 2:
-        return [model.inertia_matrix(np.array([0.0, a])) for a in np.linspace(-np.pi, np.pi, count)]
-    return [model.inertia_matrix(q) for q in model.configurations(256, seed=46)]
+        qs = [np.zeros(1)]
+    elif model.n == 2:
+        qs = [np.array([0.0, a]) for a in np.linspace(-np.pi, np.pi, count)]
+    else:
+        qs = model.configurations(256, seed=46)
+        qs[:, 0] = 0.0
+    return [arm.inertia_matrix(q) for arm in arms for q in qs]
 
 
 def spr_violation(C_p, C_v, F_p, F_v, inertias, omegas=np.logspace(-3, 5, 400)) -> str | None:
@@ -129,7 +140,8 @@ class MRAC(Controller):
         K_p, K_I, K_d = t.per_joint("kp", n, **pos), t.per_joint("ki", n, min=0.0), t.per_joint("kd", n, **pos)
         C_p, C_v = t.per_joint("cp", n, **pos), t.per_joint("cv", n, **pos)
         F_p, F_v = t.per_joint("fp", n, **pos), t.per_joint("fv", n, **pos)
-        inertias = inertia_samples(model)
+        payload_kg = t.number("payload_kg", ctx.payload_kg, min=0.0)
+        inertias = inertia_samples(model, payload_kg=payload_kg)
         why = spr_violation(C_p, C_v, F_p, F_v, inertias)
         if why is not None:
             raise t.error("cv", f"gains make (C_v s + C_p)(M s^2 + F_v s + F_p)^-1 not strictly positive real: {why}")
@@ -137,13 +149,13 @@ class MRAC(Controller):
         m_names = [f"m{i + 1}{j + 1}" for i, j in zip(*iu)]
         cols, names = cls._phi_columns(model, phi, friction)
         n_names = names + (["n12"] if phi == "paper" and n == 2 else [])
-        m_hat0 = _start(t, "m_hat0", m_names, lambda: np.mean(inertias, axis=0)[iu])
+        m_hat0 = _start(t, "m_hat0", m_names, lambda: np.mean(inertia_samples(model), axis=0)[iu])
         n_hat0 = _start(t, "n_hat0", n_names,
                         lambda: np.r_[model.parameters(friction)[cols], np.zeros(len(n_names) - len(cols))])
         k_M = t.per_joint("gamma_m", len(m_names), **pos, each=f"entry: {', '.join(m_names)}")
         k_N = t.per_joint("gamma_n", len(n_names), **pos, each=f"N parameter: {', '.join(n_names)}") \
             if n_names else np.zeros(0)
-        return MRACParams(K_p, K_I, K_d, C_p, C_v, F_p, F_v, k_M, k_N, m_hat0, n_hat0, phi, friction)
+        return MRACParams(K_p, K_I, K_d, C_p, C_v, F_p, F_v, k_M, k_N, m_hat0, n_hat0, phi, friction, cols)
 
     @staticmethod
     def _phi_columns(model, phi: str, friction: bool) -> tuple[list[int], list[str]]:
@@ -156,7 +168,9 @@ class MRAC(Controller):
             samples = [model.regressor(q, v, v, np.zeros(model.n), friction)
                        for q, v in zip(model.configurations(8, seed=57), rng.uniform(-2.0, 2.0, (8, model.n)))]
         names = model.parameter_names(friction)
-        cols = [c for c in range(samples[0].shape[1]) if any(np.any(Y[:, c] != 0.0) for Y in samples)]
+        # relative to the largest entry: a column that is round-off (1e-16) is not in N
+        size = max(np.abs(Y).max() for Y in samples)
+        cols = [c for c in range(samples[0].shape[1]) if any(np.abs(Y[:, c]).max() > 1e-9 * size for Y in samples)]
         return cols, [names[c] for c in cols]
 
     def __init__(self, params: MRACParams, ctx: ControllerContext):
@@ -164,7 +178,7 @@ class MRAC(Controller):
         self.dt = ctx.dt_s
         self.n = ctx.n
         self.model = ctx.model
-        self.cols, _ = self._phi_columns(ctx.model, params.phi, params.friction)
+        self.cols = params.columns
         self.iu = _upper(ctx.n)
         self.m_hat = params.m_hat0.copy()
         self.n_hat = params.n_hat0.copy()
@@ -183,6 +197,7 @@ class MRAC(Controller):
         if self.n == 2:  # eq. 51: N = n12 [2 x_v1 x_v2 + x_v2^2, -x_v1^2]
             cols.append(np.array([[2.0 * x_v[0] * x_v[1] + x_v[1] ** 2], [-x_v[0] ** 2]]))
         return np.hstack(cols)
+
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
         p, x_p, x_v, dt = self.p, state.q, state.qd, self.dt
         if self.x_m is None:
@@ -204,8 +219,8 @@ class MRAC(Controller):
         return ControlOutput(tau, out)
 
     def bumpless_integral(self, x_p: np.ndarray, x_v: np.ndarray) -> np.ndarray:
-        """The integral's start value that makes the first u zero: K_p x_p + K_d x_v = K_I z
-        (an arm that does not start at q = 0 is not yanked toward it; 0 where K_I = 0)."""
+        """The integral's start value that cancels the I-PD's pull toward q = 0 at the start,
+        K_I z = K_p x_p + K_d x_v, so the first u is K_I dt (r - x_p) alone (0 where K_I = 0)."""
         p = self.p
         return np.divide(p.K_p * x_p + p.K_d * x_v, p.K_I, out=np.zeros(self.n), where=p.K_I > 0)
 

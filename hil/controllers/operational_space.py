@@ -18,7 +18,7 @@ q_r'' = J^-1 (x_r'' - J' q_r'),
 Redundant arms (more joints than task axes; our extension, the paper treats a
 square J): with J^+ = J^T (J J^T)^-1 and the null-space projector N = I - J^+ J,
 
-    q_r'  = J^+ x_r' + N nu,   nu = -k_null (q - q_rest)                  (a posture pull in the null space)
+    q_r'  = J^+ x_r' + N nu,   nu = -lambda_null (q - q_rest)             (a posture pull in the null space)
     q_r'' = d/dt q_r' = J^+' x_r' + J^+ x_r'' + N' nu + N nu'
             J^+' = -J^+ J' J^+ + N J'^T (J J^T)^-1,   N' = -(J^+' J + J^+ J')
     S_q   = q' - q_r'  (so J S_q = S, the task-space S above)
@@ -64,7 +64,7 @@ class OperationalSpaceParams:
     resume_distance_m: float
     robust: RobustAdaptation
     K_null: np.ndarray | None  # N·m·s/rad per joint, redundant arms only
-    k_null: float  # 1/s, the posture pull
+    lam_null: float  # 1/s, the posture pull
     q_rest: np.ndarray | None  # rad; None: the first tick's q
 
 
@@ -80,7 +80,7 @@ class OperationalSpace(Controller):
                                   f"the model has {dims} axes and {ctx.n} joints")
         redundant = dims < ctx.n
         if not redundant:
-            for key in ("null_kd", "null_kp", "q_rest_rad"):
+            for key in ("null_kd", "null_lambda", "q_rest_rad"):
                 if key in t.data:
                     raise t.error(key, f"only for a redundant arm (more joints than task axes); "
                                        f"this one has {ctx.n} joints and {dims} task axes")
@@ -97,8 +97,21 @@ class OperationalSpace(Controller):
             t.number("resume_distance_m", 0.01, min=0.0, strict_min=True),
             RobustAdaptation.parse(t, names),
             t.per_joint("null_kd", ctx.n, min=0.0, strict_min=True) if redundant else None,
-            t.number("null_kp", 1.0, min=0.0) if redundant else 0.0,
-            t.per_joint("q_rest_rad", ctx.n, None) if redundant else None)
+            t.number("null_lambda", 1.0, min=0.0) if redundant else 0.0,
+            cls._rest_posture(t, ctx) if redundant else None)
+
+    @staticmethod
+    def _rest_posture(t: Table, ctx: ControllerContext) -> np.ndarray | None:
+        q_rest = t.per_joint("q_rest_rad", ctx.n, None)
+        if q_rest is not None:
+            lo, hi = ctx.model.position_range()
+            bad = np.flatnonzero((q_rest < lo) | (q_rest > hi))
+            if bad.size:
+                i = int(bad[0])
+                name = getattr(ctx.model, "joint_names", [f"{k + 1}" for k in range(ctx.n)])[i]
+                raise t.error("q_rest_rad", f"{q_rest[i]:g} rad for joint {name} is outside its range "
+                                            f"[{lo[i]:g}, {hi[i]:g}] rad")
+        return q_rest
 
     def __init__(self, params: OperationalSpaceParams, ctx: ControllerContext):
         self.p = params
@@ -108,6 +121,9 @@ class OperationalSpace(Controller):
         self.adaptation = Adaptation(params.P, params.a_hat0, params.robust, ctx.dt_s)
         self.P_inv = 1.0 / params.P
         self.redundant = ctx.model.task_dims < ctx.n
+        # det J and sqrt(det J J^T) are products of task_dims singular values of J [m each]
+        self.measure = "sqrt(det J J^T)" if self.redundant else "|det J|"
+        self.unit = {1: "m", 2: "m²", 3: "m³"}.get(ctx.model.task_dims, f"m^{ctx.model.task_dims}")
         self.q_rest = params.q_rest
         # the largest |det J| over the arm's configurations sets the scale of "near singular"
         if ctx.n <= 2:  # a planar pair: det J depends on theta_2 only
@@ -178,7 +194,7 @@ class OperationalSpace(Controller):
         N = np.eye(len(q)) - J_pinv @ J
         J_pinv_dot = -J_pinv @ J_dot @ J_pinv + N @ J_dot.T @ A_inv
         N_dot = -(J_pinv_dot @ J + J_pinv @ J_dot)
-        nu, nu_dot = -self.p.k_null * (q - self.q_rest), -self.p.k_null * qd
+        nu, nu_dot = -self.p.lam_null * (q - self.q_rest), -self.p.lam_null * qd
         q_r_dot = J_pinv @ x_r_dot + N @ nu
         q_r_ddot = J_pinv_dot @ x_r_dot + J_pinv @ x_r_ddot + N_dot @ nu + N @ nu_dot
         return q_r_dot, q_r_ddot, N
@@ -194,9 +210,9 @@ class OperationalSpace(Controller):
     def _singularity_guard(self, q, det_J: float, tracking_error: np.ndarray) -> list[tuple[str, str]]:
         if not self.holding and abs(det_J) < self.det_enter:
             self.holding, self.q_hold = True, q.copy()
-            return [("singularity", f"|det J| = {abs(det_J):.3g} m² < {self.det_enter:.3g} m²: holding "
+            return [("singularity", f"{self.measure} = {abs(det_J):.3g} {self.unit} < {self.det_enter:.3g} {self.unit}: holding "
                                     "the joints where they are (estimated gravity and joint PD)")]
         if self.holding and abs(det_J) > self.det_leave and np.linalg.norm(tracking_error) < self.p.resume_distance_m:
             self.holding = False
-            return [("singularity_cleared", f"|det J| = {abs(det_J):.3g} m²: tracking again")]
+            return [("singularity_cleared", f"{self.measure} = {abs(det_J):.3g} {self.unit}: tracking again")]
         return []
