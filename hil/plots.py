@@ -71,6 +71,7 @@ class Run:
     period_us: float = 0.0
     events: list[dict] = field(default_factory=list)
     path_xy: tuple[np.ndarray, np.ndarray] | None = None  # (reference, actual) positions in the plane
+    path_axes: list | None = None  # the two task axes of path_xy, as in ``axes``
 
     @property
     def error(self) -> np.ndarray:
@@ -163,7 +164,10 @@ def run_signals(log: Log, window: str | None = None, label: str | None = None) -
     run.period_us = 1e6 / float(log.config["loop"]["rate_hz"])
     run.events = [e for e in log.events if e["kind"] not in HIDDEN_EVENTS and lo <= e["t_s"] <= hi]
     if space == "task" and reference.shape[1] >= 2:
-        run.path_xy = (run.reference[:, :2], run.actual[:, :2])
+        # a spatial task: the plane of the two axes the reference moves along most
+        plane = np.sort(np.argsort(np.ptp(run.reference, axis=0))[-2:]) if len(run.reference) else np.arange(2)
+        run.path_axes = [run.axes[i] for i in plane]
+        run.path_xy = (run.reference[:, plane], run.actual[:, plane])
     return run
 
 
@@ -248,8 +252,8 @@ def _draw_path(fig, run: Run) -> None:
     ax.plot(act[:, 0], act[:, 1], color="tab:blue", linewidth=1.0, label="actual")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title("path in the plane", fontsize=9)
-    ax.set_xlabel(f"{run.axes[0][0]} [m]")
-    ax.set_ylabel(f"{run.axes[1][0]} [m]")
+    ax.set_xlabel(f"{run.path_axes[0][0]} [m]")
+    ax.set_ylabel(f"{run.path_axes[1][0]} [m]")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper right", fontsize=7)
 

@@ -158,6 +158,19 @@ def test_task_space_plots_the_reference_channel(logs):
     assert _legend(hybrid["Lyapunov function"]) == ["V_motion", "V_force", "V_motion + V_force"]
 
 
+def test_a_spatial_circle_is_drawn_in_its_own_plane(tmp_path):
+    """arm6's tool on a vertical (x-z) circle: the path panel shows x and z, not x and y."""
+    cfg0 = load_config(CONFIGS / "arm6_operational_space.toml")
+    x0 = cfg0.model.tip_position(np.array(cfg0.plant.q0_rad))
+    over = ["loop.duration_s=1.5", "trajectory.plane='xz'", f"trajectory.center_m={(x0 - [0.05, 0, 0]).tolist()}",
+            "trajectory.frequency_hz=0.5"]
+    log = read_log(run(load_config(CONFIGS / "arm6_operational_space.toml", over), tmp_path / "xz.mcap").log_path)
+    path = _by_title(run_figure(log))["path in the plane"]
+    assert (path.get_xlabel(), path.get_ylabel()) == ("x [m]", "z [m]")
+    ref = log.topics["/reference"]["position_m"]
+    assert np.array_equal(_line(path, "reference").get_ydata(), ref[:, 2])
+
+
 def test_analyze_plot_writes_a_png_and_keeps_json_clean(logs, tmp_path):
     out = tmp_path / "deep" / "sim.png"
     r = _hil("analyze", str(logs["sim"]), "--json", "--plot", str(out), cwd=tmp_path)
