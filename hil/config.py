@@ -143,6 +143,7 @@ class SafetyConfig:
     torque_rate_limit_nm_s: float | None  # largest change of a torque per second (None: off)
     brake_damping_nm_s_rad: np.ndarray  # per joint, beyond a soft limit
     encoder_jump_rad: float  # a reading this far from what the velocity explains stops the run
+    encoder_jump_gap_s: float  # ... when it follows a gap in the feedback no longer than this
     frozen_feedback_ticks: int  # feedback unchanged this long while torque moves stops the run (0: off)
     overrun_limit: int  # stop after this many overruns (0: off)
     overrun_grace_s: float  # overruns before this run time do not count (start-up)
@@ -304,6 +305,7 @@ def parse_config(raw: dict, source: Path) -> Config:
                           st.number("torque_rate_limit_nm_s", None, min=0.0, strict_min=True),
                           st.per_joint("brake_damping_nm_s_rad", n, 1.0, min=0.0),
                           st.number("encoder_jump_rad", 0.25, min=0.0, strict_min=True),
+                          st.number("encoder_jump_gap_s", 0.02, min=0.0),
                           st.integer("frozen_feedback_ticks", 0, min=0),
                           st.integer("overrun_limit", 0, min=0),
                           st.number("overrun_grace_s", 1.0, min=0.0),

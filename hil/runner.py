@@ -238,7 +238,7 @@ def safety_layer(cfg: Config) -> SafetyLayer:
         column("soft_max_rad"), column("velocity_max_rad_s"), sc.brake_damping_nm_s_rad,
         max(1, math.ceil(sc.stale_feedback_s * cfg.loop.rate_hz)), cfg.loop.period_s, sc.soft_start_s,
         sc.torque_rate_limit_nm_s, sc.encoder_jump_rad, sc.frozen_feedback_ticks, sc.overrun_limit,
-        sc.overrun_grace_s))
+        sc.overrun_grace_s, sc.encoder_jump_gap_s))
 
 
 def _true_parameters(cfg: Config) -> dict[str, str]:

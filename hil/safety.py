@@ -4,7 +4,10 @@ Every tick, before the controller runs, :meth:`SafetyLayer.check` says whether
 the run must stop: a driver reports a fault; feedback is stale (a joint silent
 for more than ``max_stale_ticks``); a joint is outside its hard position limits
 or faster than its velocity limit; an encoder jumped (the position moved further
-in one tick than its velocity explains, by more than ``encoder_jump_rad``); or
+since its last reading than its velocity explains, by more than
+``encoder_jump_rad``; judged only across gaps up to ``encoder_jump_gap_s``: over a
+longer silence the velocity may have changed too much for the trapezoid rule to
+mean anything, and the stale-feedback limit bounds such gaps anyway); or
 feedback froze (position and velocity unchanged to the bit for
 ``frozen_feedback_ticks`` while the commanded torque moved by more than 5 % of the
 limit: a stuck encoder or a jammed joint). :meth:`overrun` applies the overrun
@@ -45,6 +48,7 @@ class SafetyLimits:
     frozen_feedback_ticks: int = 0
     overrun_limit: int = 0
     overrun_grace_s: float = 1.0
+    encoder_jump_gap_s: float = 0.02  # the longest feedback gap across which a jump is judged
 
     @classmethod
     def simple(cls, torque_nm, max_stale_ticks: int, **kw) -> "SafetyLimits":
@@ -112,8 +116,10 @@ class SafetyLayer:
         if self._prev is not None:
             q0, qd0 = self._prev
             # Where the joint should be from its last fresh reading, by the trapezoid rule.
+            # A joint accelerating at A leaves that by up to A T^2 / 4: 0.1 rad at 1000 rad/s² over 20 ms.
             predicted = q0 + 0.5 * (qd0 + state.qd) * self._since * lim.dt_s
-            jump = np.flatnonzero(fresh & (np.abs(state.q - predicted) > lim.encoder_jump_rad))
+            judged = fresh & (self._since * lim.dt_s <= lim.encoder_jump_gap_s + 1e-12)
+            jump = np.flatnonzero(judged & (np.abs(state.q - predicted) > lim.encoder_jump_rad))
             if jump.size:
                 i = jump[0]
                 problem = (f"encoder jump on joint {self.names[i]}: {state.q[i] - predicted[i]:+.4f} rad beyond what its "

@@ -408,6 +408,27 @@ def test_encoder_jump_after_missed_replies_is_still_caught():
 
 
 
+def test_a_reading_after_a_long_silence_is_not_judged_but_starts_afresh():
+    """Seen on a loaded CI machine: the in-process plant stalled 145 ms while the elbow swung,
+    and the trapezoid over the gap was 0.83 rad off. Past encoder_jump_gap_s (20 ms) the
+    first reading is the new baseline; the one after it is judged again."""
+    s = _jump_layer()
+    q = _moving(s, 2.0, 10)
+    last = q - 2.0e-3
+    for age in range(1, 30):  # 30 ms without a reply from joint a
+        assert s.check(_state([last, 0.0], [2.0, 0.0], age=(age, 0))) is None
+    swung = last + 0.6  # where the joint really is now, with a velocity that explains nothing of it
+    assert s.check(_state([swung, 0.0], [-1.0, 0.0])) is None
+    assert s.check(_state([swung - 1.0e-3 + 0.5, 0.0], [-1.0, 0.0])) == (
+        "encoder jump on joint a: +0.5000 rad beyond what its velocity explains in 1 ticks (limit 0.25 rad)")
+    # at the gap limit itself (20 ticks of 1 ms) the reading is still judged
+    s2 = _jump_layer()
+    q = _moving(s2, 0.0, 3)
+    for age in range(1, 20):
+        assert s2.check(_state([q, 0.0], [0.0, 0.0], age=(age, 0))) is None
+    assert "encoder jump on joint a" in s2.check(_state([q + 0.3, 0.0], [0.0, 0.0]))
+
+
 def test_a_dead_bus_during_a_damping_stop_does_not_keep_the_others_from_stopping():
     """One link fails while its joint is being damped: every link still gets zero torque and
     torque off, and stop() does not raise (it reports what happened)."""
