@@ -68,6 +68,10 @@ class SafeCommand:
     events: tuple[tuple[str, str], ...] = ()  # (kind, message): a joint entered its soft-limit zone
 
 
+#: how far back inside a soft limit a joint must come before its next excursion is reported again
+SOFT_LIMIT_REARM_RAD = 0.02
+
+
 class SafetyStop(Exception):
     """The safety layer stopped the run; ``str()`` says why, in one line."""
 
@@ -178,9 +182,12 @@ class SafetyLayer:
         high, low = q > lim.soft_max_rad, q < lim.soft_min_rad
         tau = np.where(high, np.minimum(tau, np.minimum(brake, 0.0)), tau)
         tau = np.where(low, np.maximum(tau, np.maximum(brake, 0.0)), tau)
-        inside = high | low
-        entered = np.flatnonzero(inside & ~self._braking)
-        self._braking = inside
+        # one event per excursion: re-armed once the joint is back inside by SOFT_LIMIT_REARM_RAD,
+        # so a controller leaning on the limit (a limit cycle across it) does not flood the log
+        beyond = high | low
+        entered = np.flatnonzero(beyond & ~self._braking)
+        well_inside = (q < lim.soft_max_rad - SOFT_LIMIT_REARM_RAD) & (q > lim.soft_min_rad + SOFT_LIMIT_REARM_RAD)
+        self._braking = beyond | (self._braking & ~well_inside)
         events = tuple(("soft_limit", f"joint {self.names[i]} at {q[i]:.4f} rad passed its soft limit "
                                       f"[{lim.soft_min_rad[i]:g}, {lim.soft_max_rad[i]:g}] rad: braking")
                        for i in entered)

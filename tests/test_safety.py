@@ -17,7 +17,7 @@ from hil.analysis import read_log
 from hil.config import load_config
 from hil.loop import LoopResult
 from hil.runner import run
-from hil.safety import SafetyLayer, SafetyLimits, SafetyStop
+from hil.safety import SOFT_LIMIT_REARM_RAD, SafetyLayer, SafetyLimits, SafetyStop
 from hil.signals import JointState
 from sim_plant.drivers.mit import SimMitDriver
 from sim_plant.drivers.odrive import SimODriveDriver
@@ -112,11 +112,12 @@ def test_soft_limit_brakes_the_joint_before_its_hard_limit(tmp_path):
     # Inside, only the torque limit touches the request.
     assert np.array_equal(tau[~beyond], np.clip(req[~beyond], -6.0, 6.0))
 
-    # One soft_limit event per entry into the zone, on the entering tick, none while it stays there.
-    entries = [k for k in range(len(q)) if beyond[k] and (k == 0 or not beyond[k - 1])]
+    # One soft_limit event per excursion, on the entering tick: the limit cycle across the limit
+    # (about 90 crossings) is one excursion, since the joint never comes back 0.02 rad inside.
+    crossings = [k for k in range(len(q)) if beyond[k] and (k == 0 or not beyond[k - 1])]
+    assert len(crossings) > 20 and q[crossings[0]:].min() > soft - SOFT_LIMIT_REARM_RAD
     events = with_soft.events("soft_limit")
-    assert [round(e["t_s"] * 1000) for e in events] == entries
-    assert entries[0] == 50
+    assert [round(e["t_s"] * 1000) for e in events] == crossings[:1] == [50]
     assert events[0]["message"] == f"joint elbow at {q[50]:.4f} rad passed its soft limit [-inf, {soft:g}] rad: braking"
 
     # The same run without the soft limit: identical up to the zone, then through it to the hard limit.
@@ -176,6 +177,11 @@ def test_apply_reports_each_entry_into_the_zone_once():
     assert s.apply(zero, state=_state([0.9, 0.0], [-1.0, 0.0])).events == ()  # back inside
     again = s.apply(zero, state=_state([1.01, -1.3], [1.0, -1.0]))
     assert [m.split(" rad")[0] for _, m in again.events] == ["joint a at 1.0100", "joint b at -1.3000"]
+    # back inside by less than SOFT_LIMIT_REARM_RAD and out again: the same excursion, no new event
+    assert s.apply(zero, state=_state([0.99, -1.3], [-1.0, 0.0])).events == ()
+    assert s.apply(zero, state=_state([1.01, -1.3], [1.0, 0.0])).events == ()
+    assert s.apply(zero, state=_state([1.0 - SOFT_LIMIT_REARM_RAD - 1e-6, -1.3], [-1.0, 0.0])).events == ()
+    assert len(s.apply(zero, state=_state([1.02, -1.3], [1.0, 0.0])).events) == 1  # re-armed: reported
 
 
 # -- 2. velocity limit ------------------------------------------------------------------------
