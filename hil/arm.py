@@ -118,40 +118,55 @@ class ArmIO:
         if self.damping and elapse is not None and duration_s > 0:
             # Zero torque first, on every joint: the others (and those whose drivers cannot
             # damp) must not keep applying the last command while the damped ones brake.
-            for link, joints in zip(self.links, self._of_link):
+            self._zero_torque()
+            done += self._damp(elapse, duration_s, period_s)
+        done.append(self._torque_off())
+        return "; ".join(done)
+
+    def _zero_torque(self) -> None:
+        for link, joints in zip(self.links, self._of_link):
+            try:
+                link.command(np.zeros(len(joints)))
+            except Exception:  # keep stopping; link.stop() reports a dead bus
+                pass
+
+    def _damp(self, elapse, duration_s: float, period_s: float) -> list[str]:
+        """Driver-side damping on the joints that have it, resent each period; what was done."""
+        per_link: list[dict[int, float]] = [{} for _ in self.links]
+        for i, kd in self.damping.items():
+            per_link[self.slots[i][0]][self.slots[i][1]] = kd
+        cannot, dead = set(), set()
+        for _ in range(max(1, round(duration_s / period_s))):
+            for b, (link, kds) in enumerate(zip(self.links, per_link)):
+                if not kds:
+                    continue
                 try:
-                    link.command(np.zeros(len(joints)))
-                except Exception:  # keep stopping; link.stop() below reports a dead bus
-                    pass
-            per_link: list[dict[int, float]] = [{} for _ in self.links]
-            for i, kd in self.damping.items():
-                per_link[self.slots[i][0]][self.slots[i][1]] = kd
-            cannot, dead = set(), set()
-            for _ in range(max(1, round(duration_s / period_s))):
-                for b, (link, kds) in enumerate(zip(self.links, per_link)):
-                    if not kds:
-                        continue
-                    try:
-                        cannot |= {(b, k) for k in link.brake(kds)}
-                        link.poll()  # keep the receive queues drained
-                    except Exception:  # a dead bus: its joints get what link.stop() can still send
-                        dead |= {(b, k) for k in kds}
-                        per_link[b] = {}
-                try:
-                    elapse(period_s)
-                except Exception:  # the clock's world (a plant) failed: stop waiting, stop the drivers
-                    break
-            damped = [self.names[i] for i in self.damping if self.slots[i] not in cannot | dead]
-            if damped:
-                done.append(f"damped {', '.join(damped)} for {duration_s:g} s")
-            for which, why in ((cannot, "the driver cannot damp"), (dead, "its bus failed")):
-                if which:
-                    done.append(f"{', '.join(self.names[i] for i in self.damping if self.slots[i] in which)}: "
-                                f"{why}, zero torque instead")
+                    cannot |= {(b, k) for k in link.brake(kds)}
+                    link.poll()  # keep the receive queues drained
+                except Exception:  # a dead bus: its joints get what link.stop() can still send
+                    dead |= {(b, k) for k in kds}
+                    per_link[b] = {}
+            try:
+                elapse(period_s)
+            except Exception:  # the clock's world (a plant) failed: stop waiting, stop the drivers
+                break
+        done = []
+        damped = [self.names[i] for i in self.damping if self.slots[i] not in cannot | dead]
+        if damped:
+            done.append(f"damped {', '.join(damped)} for {duration_s:g} s")
+        for which, why in ((cannot, "the driver cannot damp"), (dead, "its bus failed")):
+            if which:
+                done.append(f"{', '.join(self.names[i] for i in self.damping if self.slots[i] in which)}: "
+                            f"{why}, zero torque instead")
+        return done
+
+    def _torque_off(self) -> str:
+        """Zero torque and out of motor mode on every driver of every link; what the buses refused."""
         failed = []
         for link in self.links:
             errors = link.stop()
             if errors:
-                failed.append(f"{link.name}: {len(errors)} stop frames not sent ({str(errors[0]).strip() or type(errors[0]).__name__})")
-        done.append("zero torque and torque off sent to every driver" + (f", except where the bus refused: {'; '.join(failed)}" if failed else ""))
-        return "; ".join(done)
+                failed.append(f"{link.name}: {len(errors)} stop frames not sent "
+                              f"({str(errors[0]).strip() or type(errors[0]).__name__})")
+        return ("zero torque and torque off sent to every driver"
+                + (f", except where the bus refused: {'; '.join(failed)}" if failed else ""))
