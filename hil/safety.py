@@ -4,10 +4,12 @@ Every tick, before the controller runs, :meth:`SafetyLayer.check` says whether
 the run must stop: a driver reports a fault; feedback is stale (a joint silent
 for more than ``max_stale_ticks``); a joint is outside its hard position limits
 or faster than its velocity limit; an encoder jumped (the position moved further
-since its last reading than its velocity explains, by more than
-``encoder_jump_rad``; judged only across gaps up to ``encoder_jump_gap_s``: over a
-longer silence the velocity may have changed too much for the trapezoid rule to
-mean anything, and the stale-feedback limit bounds such gaps anyway); or
+since its last reading than its velocity explains by the trapezoid rule, by more
+than ``encoder_jump_rad``; across a gap in the feedback longer than
+``encoder_jump_gap_s`` (and two of the joint's feedback periods) the velocity may
+have changed too much for the trapezoid to mean anything, and the reading is
+judged against what the velocity limit allows instead: |q - q0| > encoder_jump_rad
++ v_max T); or
 feedback froze (position and velocity unchanged to the bit for
 ``frozen_feedback_ticks`` while the commanded torque moved by more than 5 % of the
 limit: a stuck encoder or a jammed joint). :meth:`overrun` applies the overrun
@@ -48,7 +50,8 @@ class SafetyLimits:
     frozen_feedback_ticks: int = 0
     overrun_limit: int = 0
     overrun_grace_s: float = 1.0
-    encoder_jump_gap_s: float = 0.02  # the longest feedback gap across which a jump is judged
+    encoder_jump_gap_s: float = 0.02  # the longest feedback gap the trapezoid rule judges
+    feedback_period_ticks: np.ndarray | None = None  # per joint, ticks between fresh readings (None: 1)
 
     @classmethod
     def simple(cls, torque_nm, max_stale_ticks: int, **kw) -> "SafetyLimits":
@@ -87,6 +90,11 @@ class SafetyLayer:
         self._braking = np.zeros(n, dtype=bool)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None  # last fresh (q, qd)
         self._since = np.zeros(n, dtype=np.int64)  # ticks since the last fresh reading
+        # the longest gap (ticks) the trapezoid rule judges: encoder_jump_gap_s, at least one
+        # tick and two of the joint's feedback periods (a slow loop or cyclic feedback stays judged)
+        period = np.ones(n) if limits.feedback_period_ticks is None else np.asarray(limits.feedback_period_ticks)
+        self._trapezoid_ticks = np.maximum(np.floor(limits.encoder_jump_gap_s / limits.dt_s + 1e-9),
+                                           np.maximum(1, 2 * period))
         self._frozen = np.zeros(n, dtype=np.int64)
         self._tau_at_freeze = np.zeros(n)
 
@@ -121,13 +129,22 @@ class SafetyLayer:
             q0, qd0 = self._prev
             # Where the joint should be from its last fresh reading, by the trapezoid rule.
             # A joint accelerating at A leaves that by up to A T^2 / 4: 0.1 rad at 1000 rad/s² over 20 ms.
-            predicted = q0 + 0.5 * (qd0 + state.qd) * self._since * lim.dt_s
-            judged = fresh & (self._since * lim.dt_s <= lim.encoder_jump_gap_s + 1e-12)
-            jump = np.flatnonzero(judged & (np.abs(state.q - predicted) > lim.encoder_jump_rad))
+            T = self._since * lim.dt_s
+            predicted = q0 + 0.5 * (qd0 + state.qd) * T
+            short = self._since <= self._trapezoid_ticks
+            off = np.where(short, np.abs(state.q - predicted) > lim.encoder_jump_rad,
+                           np.abs(state.q - q0) > lim.encoder_jump_rad + lim.velocity_max_rad_s * T)
+            jump = np.flatnonzero(fresh & off)
             if jump.size:
                 i = jump[0]
-                problem = (f"encoder jump on joint {self.names[i]}: {state.q[i] - predicted[i]:+.4f} rad beyond what its "
-                           f"velocity explains in {self._since[i]} ticks (limit {lim.encoder_jump_rad:g} rad)")
+                if short[i]:
+                    problem = (f"encoder jump on joint {self.names[i]}: {state.q[i] - predicted[i]:+.4f} rad beyond "
+                               f"what its velocity explains in {self._since[i]} ticks "
+                               f"(limit {lim.encoder_jump_rad:g} rad)")
+                else:
+                    problem = (f"encoder jump on joint {self.names[i]}: moved {state.q[i] - q0[i]:+.4f} rad in "
+                               f"{self._since[i]} ticks without feedback, more than its velocity limit "
+                               f"{lim.velocity_max_rad_s[i]:g} rad/s allows (plus {lim.encoder_jump_rad:g} rad)")
             if lim.frozen_feedback_ticks:
                 same = fresh & (state.q == q0) & (state.qd == qd0)
                 starting = same & (self._frozen == 0)

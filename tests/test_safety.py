@@ -414,25 +414,79 @@ def test_encoder_jump_after_missed_replies_is_still_caught():
 
 
 
-def test_a_reading_after_a_long_silence_is_not_judged_but_starts_afresh():
+def test_a_reading_after_a_long_silence_is_judged_against_the_velocity_limit():
     """Seen on a loaded CI machine: the in-process plant stalled 145 ms while the elbow swung,
-    and the trapezoid over the gap was 0.83 rad off. Past encoder_jump_gap_s (20 ms) the
-    first reading is the new baseline; the one after it is judged again."""
-    s = _jump_layer()
+    and the trapezoid over the gap was 0.83 rad off. Past encoder_jump_gap_s (20 ms) a reading
+    is judged by what the velocity limit allows, |q - q0| > jump + v_max T, not by the trapezoid."""
+    s = SafetyLayer(["a", "b"], SafetyLimits.simple([5.0, 5.0], 50, encoder_jump_rad=0.25,
+                                                    velocity_max_rad_s=np.array([5.0, 5.0])))
     q = _moving(s, 2.0, 10)
     last = q - 2.0e-3
-    for age in range(1, 30):  # 30 ms without a reply from joint a
+    for age in range(1, 30):  # 30 ms without a reply from joint a: 5 rad/s allow 0.15 rad + 0.25
         assert s.check(_state([last, 0.0], [2.0, 0.0], age=(age, 0))) is None
-    swung = last + 0.6  # where the joint really is now, with a velocity that explains nothing of it
+    swung = last + 0.35  # a swing the trapezoid (2 rad/s, then -1 rad/s) cannot explain: allowed
     assert s.check(_state([swung, 0.0], [-1.0, 0.0])) is None
-    assert s.check(_state([swung - 1.0e-3 + 0.5, 0.0], [-1.0, 0.0])) == (
+    assert s.check(_state([swung - 1.0e-3 + 0.5, 0.0], [-1.0, 0.0])) == (  # the next tick: trapezoid again
         "encoder jump on joint a: +0.5000 rad beyond what its velocity explains in 1 ticks (limit 0.25 rad)")
-    # at the gap limit itself (20 ticks of 1 ms) the reading is still judged
-    s2 = _jump_layer()
+    s2 = SafetyLayer(["a", "b"], SafetyLimits.simple([5.0, 5.0], 50, encoder_jump_rad=0.25,
+                                                     velocity_max_rad_s=np.array([5.0, 5.0])))
     q = _moving(s2, 0.0, 3)
-    for age in range(1, 20):
+    for age in range(1, 30):
         assert s2.check(_state([q, 0.0], [0.0, 0.0], age=(age, 0))) is None
-    assert "encoder jump on joint a" in s2.check(_state([q + 0.3, 0.0], [0.0, 0.0]))
+    assert s2.check(_state([q + 0.45, 0.0], [0.0, 0.0])) == (
+        "encoder jump on joint a: moved +0.4500 rad in 30 ticks without feedback, more than its velocity "
+        "limit 5 rad/s allows (plus 0.25 rad)")
+    # Without a velocity limit nothing bounds the motion across a long gap: not judged.
+    s3 = _jump_layer()
+    q = _moving(s3, 0.0, 3)
+    for age in range(1, 30):
+        assert s3.check(_state([q, 0.0], [0.0, 0.0], age=(age, 0))) is None
+    assert s3.check(_state([q + 5.0, 0.0], [0.0, 0.0])) is None
+    # At the gap limit itself (20 ticks of 1 ms) the trapezoid still judges.
+    s4 = _jump_layer()
+    q = _moving(s4, 0.0, 3)
+    for age in range(1, 20):
+        assert s4.check(_state([q, 0.0], [0.0, 0.0], age=(age, 0))) is None
+    assert "beyond what its velocity explains in 20 ticks" in s4.check(_state([q + 0.3, 0.0], [0.0, 0.0]))
+
+
+@pytest.mark.parametrize("dt, period", [(0.04, None), (1e-3, 25)])
+def test_slow_loops_and_cyclic_feedback_stay_judged_by_the_trapezoid(dt, period):
+    """A 25 Hz loop (each reading 40 ms after the last) or a driver answering every 25 ticks
+    (an ODrive's cyclic feedback): each fresh reading is still judged by the trapezoid rule."""
+    lim = SafetyLimits.simple([5.0, 5.0], 100, encoder_jump_rad=0.25, dt_s=dt,
+                              feedback_period_ticks=None if period is None else np.array([period, period]))
+    s = SafetyLayer(["a", "b"], lim)
+    step = 1 if period is None else period
+    q = 0.0
+    for k in range(4):
+        for age in range(1, step):
+            assert s.check(_state([q, 0.0], [1.0, 0.0], age=(age, 0))) is None
+        q += 1.0 * step * dt
+        assert s.check(_state([q, 0.0], [1.0, 0.0])) is None
+    for age in range(1, step):
+        assert s.check(_state([q, 0.0], [1.0, 0.0], age=(age, 0))) is None
+    assert "encoder jump on joint a: +1.0000 rad beyond what its velocity explains" in \
+        s.check(_state([q + step * dt + 1.0, 0.0], [1.0, 0.0]))
+
+
+def test_an_odrives_cyclic_feedback_period_widens_the_trapezoid_gap():
+    from hil.runner import safety_layer
+    odrive = CONFIGS / "hardware" / "odrive_s1_joint.toml"
+    assert safety_layer(load_config(odrive))._trapezoid_ticks.tolist() == [10]  # 20 ms at 500 Hz
+    slow = load_config(odrive, ["joints.0.feedback_period_ms=50.0"])
+    assert safety_layer(slow)._trapezoid_ticks.tolist() == [50]  # two 50 ms periods at 500 Hz
+
+
+def test_an_encoder_jump_hidden_in_a_dropout_is_caught_end_to_end(tmp_path):
+    """Found in review: the elbow's replies drop for 25 ms and its encoder jumps 0.5 rad in that
+    window. With the URDF-style velocity limit set, the first reply after the gap stops the run."""
+    over = ["loop.duration_s=1.0", "joints.1.velocity_max_rad_s=5.0",
+            "faults=[{kind='drop_replies', joint='elbow', start_s=0.48, duration_s=0.025}, "
+            "{kind='encoder_jump', joint='elbow', start_s=0.49, jump_rad=0.5}]"]
+    with pytest.raises(SafetyStop, match=r"encoder jump on joint elbow: moved \+0\.\d+ rad in 2\d ticks without "
+                                         r"feedback, more than its velocity limit 5 rad/s allows"):
+        run(load_config(CONFIGS / "two_link_pd.toml", over), tmp_path / "hidden.mcap")
 
 
 def test_a_dead_bus_during_a_damping_stop_does_not_keep_the_others_from_stopping():

@@ -86,6 +86,11 @@ class MotorDriver(ABC):
         """Data lengths of the frames one tick at ``rate_hz`` puts on the bus for this driver."""
         return self.frames_per_tick
 
+    def feedback_period_s(self, rate_hz: float) -> float:
+        """How often a fresh reading arrives when the host commands at ``rate_hz`` (the
+        driver answers each command: one period)."""
+        return 1.0 / rate_hz
+
     def damping(self, kd_nm_s_rad: float) -> list[can.Message] | None:
         """Frames that make the driver damp its joint itself (tau = -kd q', in its own
         loop), for a damping stop; None if the driver cannot (the stop is then zero torque)."""

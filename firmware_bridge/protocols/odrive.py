@@ -130,6 +130,9 @@ class ODriveDriver(MotorDriver):
         per_tick = max(1, math.ceil(1000.0 / (rate_hz * self.params.feedback_period_ms) - 1e-9))
         return (8,) + (8, 8) * per_tick
 
+    def feedback_period_s(self, rate_hz: float) -> float:
+        return max(1.0 / rate_hz, self.params.feedback_period_ms / 1000.0)  # cyclic, not per command
+
     def _frame(self, cmd_id: int, data: bytes = b"\x00" * 8) -> can.Message:
         return can.Message(arbitration_id=arbitration_id(self.node_id, cmd_id), data=data, is_extended_id=False)
 
