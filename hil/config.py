@@ -117,6 +117,8 @@ class JointConfig:
     velocity_max_rad_s: float  # faster stops the run (inf: none)
     stop: str  # the stop action: "zero_torque" or "damping"
     stop_damping_nm_s_rad: float  # the driver's damping gain for stop = "damping"
+    soft_k_position: float = 0.0  # 1/s: soft limits as ros_control's spring-damper bounds (0: brake only)
+    soft_k_velocity: float = 0.0  # N·m·s/rad
 
     def driver(self) -> MotorDriver:
         """A fresh host-side codec for this joint's CAN driver."""
@@ -480,10 +482,15 @@ def _joint(t: Table, buses: list[BusConfig], before: list[JointConfig]) -> Joint
         bad = "soft_min_rad" if not q_min <= s_min < s_max else "soft_max_rad"
         raise t.error(bad, f"soft limits [{s_min:g}, {s_max:g}] must lie inside the hard ones [{q_min:g}, {q_max:g}]")
     stop = t.string("stop", "zero_torque", choices=STOP_ACTIONS)
+    k_position, k_velocity = t.number("soft_k_position", 0.0, min=0.0), t.number("soft_k_velocity", 0.0, min=0.0)
+    if (k_position > 0) != (k_velocity > 0):
+        raise t.error("soft_k_velocity" if k_position > 0 else "soft_k_position",
+                      "soft_k_position and soft_k_velocity go together (both > 0, or neither)")
     cfg = JointConfig(name, bus, can_id, protocol, params, torque_limit,
                       t.number("command_timeout_s", 0.1, min=0.0), q_min, q_max, s_min, s_max,
                       _or(t.number("velocity_max_rad_s", None, min=0.0, strict_min=True), math.inf), stop,
-                      t.number("stop_damping_nm_s_rad", 1.0 if stop == "damping" else 0.0, min=0.0))
+                      t.number("stop_damping_nm_s_rad", 1.0 if stop == "damping" else 0.0, min=0.0),
+                      k_position, k_velocity)
     t.done()
     return cfg
 

@@ -238,7 +238,8 @@ def safety_layer(cfg: Config) -> SafetyLayer:
         column("soft_max_rad"), column("velocity_max_rad_s"), sc.brake_damping_nm_s_rad,
         max(1, math.ceil(sc.stale_feedback_s * cfg.loop.rate_hz)), cfg.loop.period_s, sc.soft_start_s,
         sc.torque_rate_limit_nm_s, sc.encoder_jump_rad, sc.frozen_feedback_ticks, sc.overrun_limit,
-        sc.overrun_grace_s, sc.encoder_jump_gap_s, _feedback_period_ticks(cfg)))
+        sc.overrun_grace_s, sc.encoder_jump_gap_s, _feedback_period_ticks(cfg),
+        column("soft_k_position"), column("soft_k_velocity")))
 
 
 def _feedback_period_ticks(cfg: Config) -> np.ndarray:

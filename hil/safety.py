@@ -18,7 +18,15 @@ policy (stop after ``overrun_limit`` overruns once ``overrun_grace_s`` has passe
 After the controller, :meth:`SafetyLayer.apply` replaces a non-finite torque by
 zero (and reports it, so the loop stops safely); beyond a soft position limit it
 takes away any torque pushing the joint further out and brakes it with
-``-brake_damping * q'`` while it still moves outward; it ramps the torque limits
+``-brake_damping * q'`` while it still moves outward. A joint with
+``soft_k_position`` and ``soft_k_velocity`` gets ros_control's soft limits
+instead, a spring-damper that holds it at the limit without the on-off switching:
+
+    v_max(q) = -k_p (q - soft_max),  v_min(q) = -k_p (q - soft_min)   (clamped to +-velocity_max)
+    tau in [-k_v (q' - v_min(q)), -k_v (q' - v_max(q))]               (and the torque limit)
+
+so the joint may approach a limit no faster than k_p times its distance from it
+and is pushed back in, with stiffness k_p k_v, once past it. It ramps the torque limits
 in over ``soft_start_s``, limits how fast each torque may change and clamps each
 torque to its joint's limit.
 """
@@ -52,6 +60,8 @@ class SafetyLimits:
     overrun_grace_s: float = 1.0
     encoder_jump_gap_s: float = 0.02  # the longest feedback gap the trapezoid rule judges
     feedback_period_ticks: np.ndarray | None = None  # per joint, ticks between fresh readings (None: 1)
+    soft_k_position: np.ndarray | None = None  # 1/s per joint: spring-damper soft limits where > 0
+    soft_k_velocity: np.ndarray | None = None  # N·m·s/rad per joint
 
     @classmethod
     def simple(cls, torque_nm, max_stale_ticks: int, **kw) -> "SafetyLimits":
@@ -97,6 +107,8 @@ class SafetyLayer:
                                            np.maximum(1, 2 * period))
         self._frozen = np.zeros(n, dtype=np.int64)
         self._tau_at_freeze = np.zeros(n)
+        self._spring = np.zeros(n, dtype=bool) if limits.soft_k_position is None else \
+            (np.asarray(limits.soft_k_position) > 0) & (np.asarray(limits.soft_k_velocity) > 0)
 
     def check(self, state: JointState) -> str | None:
         """Why the run must stop now, or None."""
@@ -193,12 +205,21 @@ class SafetyLayer:
         return SafeCommand(safe, (safe != tau) | ~finite, not bool(finite.all()), events)
 
     def _brake(self, tau: np.ndarray, state: JointState) -> tuple[np.ndarray, tuple]:
-        """Beyond a soft limit: no torque outward, and damping while moving outward."""
+        """Beyond a soft limit: no torque outward, and damping while moving outward; or,
+        where soft_k_position is set, the spring-damper bounds of the module docstring."""
         lim, q, qd = self.lim, state.q, state.qd
         brake = -lim.brake_damping_nm_s_rad * qd
         high, low = q > lim.soft_max_rad, q < lim.soft_min_rad
-        tau = np.where(high, np.minimum(tau, np.minimum(brake, 0.0)), tau)
-        tau = np.where(low, np.maximum(tau, np.maximum(brake, 0.0)), tau)
+        spring = self._spring
+        tau = np.where(high & ~spring, np.minimum(tau, np.minimum(brake, 0.0)), tau)
+        tau = np.where(low & ~spring, np.maximum(tau, np.maximum(brake, 0.0)), tau)
+        if spring.any():
+            k_p, k_v, v_lim = lim.soft_k_position, lim.soft_k_velocity, lim.velocity_max_rad_s
+            with np.errstate(invalid="ignore"):  # 0 * inf on the joints without it (not used)
+                v_max = np.clip(-k_p * (q - lim.soft_max_rad), -v_lim, v_lim)
+                v_min = np.clip(-k_p * (q - lim.soft_min_rad), -v_lim, v_lim)
+                upper, lower = -k_v * (qd - v_max), -k_v * (qd - v_min)
+                tau = np.where(spring, np.clip(tau, lower, np.maximum(lower, upper)), tau)
         # one event per excursion: re-armed once the joint is back inside by SOFT_LIMIT_REARM_RAD,
         # so a controller leaning on the limit (a limit cycle across it) does not flood the log
         beyond = high | low

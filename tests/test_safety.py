@@ -128,6 +128,62 @@ def test_soft_limit_brakes_the_joint_before_its_hard_limit(tmp_path):
                         r"\[-inf, 0\.9\] rad", str(without.error))
 
 
+def test_spring_damper_soft_limit_holds_the_joint_without_switching(tmp_path):
+    """ros_control's soft limits (soft_k_position, soft_k_velocity) on the elbow of the brake
+    test's run. Measured: the approach is slowed so the elbow never passes the soft limit
+    (0.585 rad at most, against 0.707 with the brake rule), and it rests where k_v k_p (soft - q)
+    equals the push gravity no longer gets from the PD (0.571 rad, 0.58 N·m); the torque
+    settles, where the brake rule switches between the PD's push and zero (a total variation
+    over the last 0.5 s of 1.1 N·m against 352 N·m)."""
+    hard, soft = 0.9, 0.6
+    base = ["loop.duration_s=2", ELBOW_OUT, f"joints.1.position_max_rad={hard}", f"joints.1.soft_max_rad={soft}"]
+    brake = Traced(tmp_path, "brake", PD, base)
+    spring = Traced(tmp_path, "spring", PD, base + ["joints.1.soft_k_position=20.0", "joints.1.soft_k_velocity=1.0"])
+    assert spring.error is None and not spring.events("safety_stop")
+    q = spring.log.topics["/joint_state"]["position_rad"][:, 1]
+    tau = spring.log.topics["/command"]["torque_nm"][:, 1]
+    assert q.max() < soft < brake.log.topics["/joint_state"]["position_rad"][:, 1].max()
+    assert not spring.events("soft_limit")  # it never got there
+    rest = q[-500:]
+    assert np.ptp(rest) < 1e-3 and 0.55 < rest.mean() < soft
+    assert tau[-1] == pytest.approx(20.0 * 1.0 * (soft - q[-1]), abs=0.02)  # held by the bound, k_v k_p (soft - q)
+    switching = lambda x: np.abs(np.diff(x[-500:])).sum()  # noqa: E731 - total variation, N·m
+    tau_brake = brake.log.topics["/command"]["torque_nm"][:, 1]
+    assert switching(tau) < 0.01 * switching(tau_brake), (switching(tau), switching(tau_brake))
+
+
+def test_spring_damper_bounds_by_hand():
+    n = 2
+    lim = SafetyLimits(np.full(n, 10.0), np.full(n, -2.0), np.full(n, 2.0), np.full(n, -1.0), np.full(n, 1.0),
+                       np.full(n, 4.0), np.full(n, 2.0), 5, soft_k_position=np.array([10.0, 0.0]),
+                       soft_k_velocity=np.array([0.5, 0.0]))
+    s = SafetyLayer(["a", "b"], lim)
+    # a at 0.9 rad moving out at 2 rad/s: v_max = 10 x 0.1 = 1 rad/s, so tau <= -0.5 (2 - 1) = -0.5
+    cmd = s.apply(np.array([3.0, 3.0]), state=_state([0.9, 0.9], [2.0, 2.0]))
+    assert cmd.tau_nm[0] == pytest.approx(-0.5) and cmd.clamped[0]
+    assert cmd.tau_nm[1] == 3.0 and not cmd.clamped[1]  # b has no spring and is inside: untouched
+    # a at 1.1 rad at rest: v_max = -1 rad/s, so tau <= -0.5 (0 + 1) = -0.5, a push back in
+    assert s.apply(np.array([3.0, 0.0]), state=_state([1.1, 0.0], [0.0, 0.0])).tau_nm[0] == pytest.approx(-0.5)
+    # a at 0 moving toward soft_min at 3 rad/s: v_min = -10 x 1, clamped to the velocity limit -4, so
+    # tau >= -0.5 (-3 + 4) = -0.5: it may not speed up toward the limit beyond what 1 rad/s of margin allows
+    assert s.apply(np.array([-9.0, 0.0]), state=_state([0.0, 0.0], [-3.0, 0.0])).tau_nm[0] == pytest.approx(-0.5)
+    # at rest in the middle the bounds are k_v min(k_p x distance, velocity limit) = 0.5 x 4 = +-2 N·m
+    assert s.apply(np.array([-9.0, 0.0]), state=_state([0.0, 0.0], [0.0, 0.0])).tau_nm[0] == pytest.approx(-2.0)
+    assert s.apply(np.array([4.0, 0.0]), state=_state([0.0, 0.0], [0.0, 0.0])).tau_nm[0] == pytest.approx(2.0)
+    assert s.apply(np.array([1.5, 0.0]), state=_state([0.0, 0.0], [0.0, 0.0])).tau_nm[0] == 1.5
+
+
+@pytest.mark.parametrize("keys, message", [
+    (["joints.1.soft_k_position=20.0"], r"joints\[1\]\.soft_k_velocity: soft_k_position and soft_k_velocity go "
+                                        r"together \(both > 0, or neither\)"),
+    (["joints.0.soft_k_velocity=1.0"], r"joints\[0\]\.soft_k_position: soft_k_position and soft_k_velocity go"),
+])
+def test_spring_damper_keys_go_together(keys, message):
+    from hil.config import ConfigError
+    with pytest.raises(ConfigError, match=message):
+        load_config(PD, keys)
+
+
 def _layer(**kw):
     n = 2
     lim = dict(position_min_rad=np.full(n, -2.0), position_max_rad=np.full(n, 2.0),
