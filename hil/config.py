@@ -401,8 +401,9 @@ def _plant(t: Table, n: int, joint_names: list[str], source: Path) -> PlantConfi
 
 
 def _with_urdf_limits(plant: PlantConfig, joints: list[JointConfig], tables: list[Table]) -> list[JointConfig]:
-    """The URDF's position and velocity limits where a joint does not set its own;
-    a torque limit above the URDF's effort limit is refused."""
+    """The URDF's position and velocity limits, and its <safety_controller> soft limits and
+    gains, where a joint does not set its own; a torque limit above the URDF's effort limit
+    is refused."""
     out = []
     for t, j, lim in zip(tables, joints, plant.urdf.limits):
         if j.torque_limit_nm > lim.effort_nm:
@@ -410,9 +411,17 @@ def _with_urdf_limits(plant: PlantConfig, joints: list[JointConfig], tables: lis
                                           f"of joint {lim.name!r} in {plant.urdf.path.name}")
         lo = lim.lower_rad if j.position_min_rad == -math.inf else j.position_min_rad
         hi = lim.upper_rad if j.position_max_rad == math.inf else j.position_max_rad
-        out.append(replace(j, position_min_rad=lo, position_max_rad=hi,
-                           soft_min_rad=max(j.soft_min_rad, lo), soft_max_rad=min(j.soft_max_rad, hi),
-                           velocity_max_rad_s=min(j.velocity_max_rad_s, lim.velocity_rad_s)))
+        s_lo = lim.soft_lower_rad if lim.soft_lower_rad is not None and "soft_min_rad" not in t.data else j.soft_min_rad
+        s_hi = lim.soft_upper_rad if lim.soft_upper_rad is not None and "soft_max_rad" not in t.data else j.soft_max_rad
+        s_lo, s_hi = max(s_lo, lo), min(s_hi, hi)
+        if not s_lo < s_hi:
+            raise t.error("soft_max_rad", f"soft limits [{s_lo:g}, {s_hi:g}] (from {plant.urdf.path.name} where not "
+                                          f"set here) leave no range inside the hard ones [{lo:g}, {hi:g}]")
+        gains = {}
+        if lim.k_position and lim.k_velocity and not {"soft_k_position", "soft_k_velocity"} & set(t.data):
+            gains = dict(soft_k_position=lim.k_position, soft_k_velocity=lim.k_velocity)
+        out.append(replace(j, position_min_rad=lo, position_max_rad=hi, soft_min_rad=s_lo, soft_max_rad=s_hi,
+                           velocity_max_rad_s=min(j.velocity_max_rad_s, lim.velocity_rad_s), **gains))
     return out
 
 

@@ -52,6 +52,32 @@ def test_urdf_limits_feed_the_safety_layer():
         load_config(ARM6, ["joints.2.torque_limit=9.0"])
 
 
+def _arm6_with_safety_controller(tmp_path, attrs: str):
+    urdf = (CONFIGS / "urdf" / "arm6.urdf").read_text()
+    elbow_limit = '<limit lower="-2.5" upper="2.5" velocity="3.0" effort="8.0"/>'
+    assert urdf.count(elbow_limit) == 1
+    (tmp_path / "arm6_sc.urdf").write_text(urdf.replace(elbow_limit, f"{elbow_limit}\n    <safety_controller {attrs}/>"))
+    return [f"plant.urdf='{tmp_path / 'arm6_sc.urdf'}'"]
+
+
+def test_the_urdfs_safety_controller_gives_the_soft_limits(tmp_path):
+    """ROS's <safety_controller soft_lower_limit soft_upper_limit k_position k_velocity>: the
+    soft limits and the spring-damper gains of ros_control's soft limits, unless the config sets its own."""
+    over = _arm6_with_safety_controller(
+        tmp_path, 'soft_lower_limit="-2.2" soft_upper_limit="2.1" k_position="20" k_velocity="1.5"')
+    lim = safety_layer(load_config(ARM6, over)).lim
+    assert (lim.soft_min_rad[2], lim.soft_max_rad[2]) == (-2.2, 2.1)
+    assert (lim.soft_k_position[2], lim.soft_k_velocity[2]) == (20.0, 1.5)
+    assert lim.soft_k_position[1] == 0.0 and lim.soft_max_rad[1] == lim.position_max_rad[1]  # the others: none
+    own = safety_layer(load_config(ARM6, over + ["joints.2.soft_max_rad=1.9", "joints.2.soft_k_position=5.0",
+                                                "joints.2.soft_k_velocity=0.5"])).lim
+    assert (own.soft_min_rad[2], own.soft_max_rad[2]) == (-2.2, 1.9)
+    assert (own.soft_k_position[2], own.soft_k_velocity[2]) == (5.0, 0.5)
+    with pytest.raises(ConfigError, match=r"plant\.urdf: .*arm6_sc\.urdf: joint 'elbow_pitch': <safety_controller> "
+                                          r"needs numbers"):
+        load_config(ARM6, _arm6_with_safety_controller(tmp_path, 'soft_lower_limit="low"'))
+
+
 def test_urdf_config_errors(tmp_path):
     with pytest.raises(ConfigError, match=r"plant\.urdf: .*nothing\.urdf: URDF file not found"):
         load_config(ARM6, ["plant.urdf='nothing.urdf'"])

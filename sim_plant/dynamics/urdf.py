@@ -70,13 +70,18 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 @dataclass(frozen=True, slots=True)
 class JointLimits:
-    """One joint's limits from the URDF's ``<limit>`` (for the safety layer)."""
+    """One joint's limits from the URDF's ``<limit>`` and, where it has one, its
+    ``<safety_controller>`` (ROS's soft limits; for the safety layer)."""
 
     name: str
     lower_rad: float
     upper_rad: float
     velocity_rad_s: float
     effort_nm: float
+    soft_lower_rad: float | None = None
+    soft_upper_rad: float | None = None
+    k_position: float | None = None  # 1/s
+    k_velocity: float | None = None  # N·m·s/rad
 
 
 @dataclass(frozen=True)
@@ -92,6 +97,30 @@ class BaseParameters:
     dropped_max_residual: float
 
 
+def _safety_controllers(path: Path) -> dict[str, dict]:
+    """Each joint's ``<safety_controller soft_lower_limit soft_upper_limit k_position
+    k_velocity>`` (Pinocchio does not read it), as JointLimits keyword arguments."""
+    import xml.etree.ElementTree as ET
+    keys = {"soft_lower_limit": "soft_lower_rad", "soft_upper_limit": "soft_upper_rad",
+            "k_position": "k_position", "k_velocity": "k_velocity"}
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as e:
+        raise ValueError(f"{path}: cannot read the URDF: {e}") from None
+    out = {}
+    for joint in root.iter("joint"):
+        sc = joint.find("safety_controller")
+        if sc is None:
+            continue
+        try:
+            out[joint.get("name")] = {ours: float(sc.get(theirs)) for theirs, ours in keys.items()
+                                      if sc.get(theirs) is not None}
+        except ValueError:
+            raise ValueError(f"{path}: joint {joint.get('name')!r}: <safety_controller> needs numbers, got "
+                             f"{dict(sc.attrib)}") from None
+    return out
+
+
 class UrdfArm(ArmModel):
     """A serial arm of revolute joints described by a URDF (see the module docstring)."""
 
@@ -99,8 +128,9 @@ class UrdfArm(ArmModel):
                  viscous: float | Sequence[float] | None = None, coulomb: float | Sequence[float] | None = None,
                  coulomb_velocity_rad_s: float = 0.01, *, gravity_axis: Sequence[float] = (0.0, 0.0, -1.0),
                  tip_frame: str | None = None, task_axes: str | Sequence[str] = (),
-                 source: str = "<pinocchio model>"):
-        """Wrap a Pinocchio model (built from a URDF: use :meth:`from_urdf`). The model is copied."""
+                 source: str = "<pinocchio model>", safety_controllers: dict[str, dict] | None = None):
+        """Wrap a Pinocchio model (built from a URDF: use :meth:`from_urdf`). The model is copied.
+        ``safety_controllers``: per joint name, the keys of its URDF ``<safety_controller>``."""
         model = pin.Model(model)
         self.source = str(source)
         self.joint_names = list(joint_names)
@@ -117,8 +147,10 @@ class UrdfArm(ArmModel):
         iv = np.array([model.joints[j].idx_v for j in ids])
         self.viscous = self._per_joint("viscous", viscous, model.damping[iv])
         self.coulomb = self._per_joint("coulomb", coulomb, model.friction[iv])
+        safety = safety_controllers or {}
         self.limits = [JointLimits(name, float(model.lowerPositionLimit[i]), float(model.upperPositionLimit[i]),
-                                   float(model.velocityLimit[i]), float(model.effortLimit[i]))
+                                   float(model.velocityLimit[i]), float(model.effortLimit[i]),
+                                   **safety.get(name, {}))
                        for name, i in zip(self.joint_names, iv)]
         # config order <-> Pinocchio's (depth-first) order: x_pin = x[_to_pin], y_cfg = y_pin[_perm]
         self._perm = None if np.array_equal(iv, np.arange(self.n)) else iv
@@ -166,13 +198,15 @@ class UrdfArm(ArmModel):
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"{path}: URDF file not found")
+        safety = _safety_controllers(path)  # first: its errors say more than urdfdom's
         try:
             model = pin.buildModelFromUrdf(str(path))
         except Exception as e:  # noqa: BLE001 - Pinocchio raises bare RuntimeErrors/ValueErrors
             raise ValueError(f"{path}: cannot read the URDF: {str(e).strip().splitlines()[0] if str(e) else e!r}") \
                 from None
         return cls(model, joint_names, gravity_m_s2, viscous, coulomb, coulomb_velocity_rad_s,
-                   gravity_axis=gravity_axis, tip_frame=tip_frame, task_axes=task_axes, source=str(path))
+                   gravity_axis=gravity_axis, tip_frame=tip_frame, task_axes=task_axes, source=str(path),
+                   safety_controllers=safety)
 
     # -- construction helpers ----------------------------------------------
     def _joint_ids(self, model: pin.Model) -> list[int]:
