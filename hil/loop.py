@@ -35,7 +35,7 @@ def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, con
         t_k = clock.wait_tick(k)
         t0 = time.perf_counter()
         state = arm.read()
-        if (fault := safety.check(state, t_k + clock.lateness_s(k, t0))) is not None:
+        if (fault := safety.check(state)) is not None:
             log.event(t_k, "safety_stop", fault)
             raise SafetyStop(f"safety stop at t = {t_k:.6f} s: {fault}")
         t1 = time.perf_counter()

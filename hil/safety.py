@@ -100,7 +100,6 @@ class SafetyLayer:
         self._braking = np.zeros(n, dtype=bool)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None  # last fresh (q, qd)
         self._since = np.zeros(n, dtype=np.int64)  # ticks since the last fresh reading
-        self._t_fresh = np.zeros(n)  # when it was taken (check's t_s)
         # the longest gap (ticks) the trapezoid rule judges: encoder_jump_gap_s, at least one
         # tick and two of the joint's feedback periods (a slow loop or cyclic feedback stays judged)
         period = np.ones(n) if limits.feedback_period_ticks is None else np.asarray(limits.feedback_period_ticks)
@@ -111,10 +110,8 @@ class SafetyLayer:
         self._spring = np.zeros(n, dtype=bool) if limits.soft_k_position is None else \
             (np.asarray(limits.soft_k_position) > 0) & (np.asarray(limits.soft_k_velocity) > 0)
 
-    def check(self, state: JointState, t_s: float | None = None) -> str | None:
-        """Why the run must stop now, or None. ``t_s``: when this reading was taken [s, run
-        time; realtime: the tick's actual start], so that a stalled host's late tick is not
-        judged as one period of motion; None: the ticks counted times ``dt_s``."""
+    def check(self, state: JointState) -> str | None:
+        """Why the run must stop now, or None."""
         lim = self.lim
         if state.faults:
             return state.faults[0]
@@ -133,9 +130,9 @@ class SafetyLayer:
         if fast.size:
             i = fast[0]
             return f"joint {self.names[i]} at {qd[i]:.3f} rad/s, beyond its velocity limit {lim.velocity_max_rad_s[i]:g} rad/s"
-        return self._check_encoders(state, t_s)
+        return self._check_encoders(state)
 
-    def _check_encoders(self, state: JointState, t_s: float | None) -> str | None:
+    def _check_encoders(self, state: JointState) -> str | None:
         lim = self.lim
         fresh = state.age_ticks == 0
         self._since += 1
@@ -144,23 +141,21 @@ class SafetyLayer:
             q0, qd0 = self._prev
             # Where the joint should be from its last fresh reading, by the trapezoid rule.
             # A joint accelerating at A leaves that by up to A T^2 / 4: 0.1 rad at 1000 rad/s² over 20 ms.
-            T = self._since * lim.dt_s if t_s is None else t_s - self._t_fresh
+            T = self._since * lim.dt_s
             predicted = q0 + 0.5 * (qd0 + state.qd) * T
-            short = T <= (self._trapezoid_ticks + 1e-6) * lim.dt_s
+            short = self._since <= self._trapezoid_ticks
             off = np.where(short, np.abs(state.q - predicted) > lim.encoder_jump_rad,
                            np.abs(state.q - q0) > lim.encoder_jump_rad + lim.velocity_max_rad_s * T)
             jump = np.flatnonzero(fresh & off)
             if jump.size:
                 i = jump[0]
-                span = f"{self._since[i]} ticks"
-                if abs(T[i] - self._since[i] * lim.dt_s) > 0.5 * lim.dt_s:  # the host was late
-                    span += f" ({T[i] * 1e3:.1f} ms)"
                 if short[i]:
                     problem = (f"encoder jump on joint {self.names[i]}: {state.q[i] - predicted[i]:+.4f} rad beyond "
-                               f"what its velocity explains in {span} (limit {lim.encoder_jump_rad:g} rad)")
+                               f"what its velocity explains in {self._since[i]} ticks "
+                               f"(limit {lim.encoder_jump_rad:g} rad)")
                 else:
                     problem = (f"encoder jump on joint {self.names[i]}: moved {state.q[i] - q0[i]:+.4f} rad in "
-                               f"{span} without feedback, more than its velocity limit "
+                               f"{self._since[i]} ticks without feedback, more than its velocity limit "
                                f"{lim.velocity_max_rad_s[i]:g} rad/s allows (plus {lim.encoder_jump_rad:g} rad)")
             if lim.frozen_feedback_ticks:
                 same = fresh & (state.q == q0) & (state.qd == qd0)
@@ -178,8 +173,6 @@ class SafetyLayer:
         else:
             self._prev[0][fresh], self._prev[1][fresh] = state.q[fresh], state.qd[fresh]
         self._since[fresh] = 0
-        if t_s is not None:
-            self._t_fresh[fresh] = t_s
         return problem
 
     def overrun(self, t_s: float, overran: bool) -> str | None:

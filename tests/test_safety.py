@@ -506,26 +506,6 @@ def test_a_reading_after_a_long_silence_is_judged_against_the_velocity_limit():
     assert "beyond what its velocity explains in 20 ticks" in s4.check(_state([q + 0.3, 0.0], [0.0, 0.0]))
 
 
-def test_a_stalled_host_is_judged_by_the_time_that_passed_not_by_ticks():
-    """A realtime tick 15 ms late (the host stalled; the loop catches up back to back): the
-    joint moved 15 ms worth at its velocity, which one counted tick would call a jump."""
-    stall = [0.0, 0.001, 0.002, 0.017, 0.018]  # tick start times [s]; ticks 3 and 4 come right after the stall
-    v = 25.0
-    for timed in (True, False):
-        s = _jump_layer()
-        verdicts = [s.check(_state([v * t, 0.0], [v, 0.0]), t if timed else None) for t in stall]
-        if timed:  # by the trapezoid over the 15 ms that passed: exactly where it should be
-            assert verdicts == [None] * 5
-        else:  # counted in ticks, the 0.375 rad the joint really travelled is a +0.35 rad "jump"
-            assert verdicts[3] == ("encoder jump on joint a: +0.3500 rad beyond what its velocity explains in "
-                                   "1 ticks (limit 0.25 rad)")
-    s = _jump_layer()  # and a real jump after the stall is still caught, by time
-    for t in stall[:3]:
-        assert s.check(_state([v * t, 0.0], [v, 0.0]), t) is None
-    assert s.check(_state([v * 0.017 + 0.5, 0.0], [v, 0.0]), 0.017) == (
-        "encoder jump on joint a: +0.5000 rad beyond what its velocity explains in 1 ticks (15.0 ms) (limit 0.25 rad)")
-
-
 @pytest.mark.parametrize("dt, period", [(0.04, None), (1e-3, 25)])
 def test_slow_loops_and_cyclic_feedback_stay_judged_by_the_trapezoid(dt, period):
     """A 25 Hz loop (each reading 40 ms after the last) or a driver answering every 25 ticks
