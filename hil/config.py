@@ -289,6 +289,7 @@ def parse_config(raw: dict, source: Path) -> Config:
     ctx = ControllerContext(n, loop.period_s, torque_limits, plant.build_model(),
                             force_sensors=sum(s.kind == "force" for s in sensors),
                             payload_kg=plant.payload.mass if plant.payload is not None else 0.0)
+    _check_soft_dampers(joints, joint_tables, ctx.model, loop.period_s, plant)
     params = CONTROLLERS[kind].parse(ct, ctx)
     ct.done()
     tt = root.table("trajectory", required=True)
@@ -502,6 +503,24 @@ def _joint(t: Table, buses: list[BusConfig], before: list[JointConfig]) -> Joint
                       k_position, k_velocity)
     t.done()
     return cfg
+
+
+def _check_soft_dampers(joints, tables, model, dt: float, plant: PlantConfig) -> None:
+    """A spring-damper soft limit's k_v acts on one-tick-old feedback: with k_v dt near the
+    joint's inertia it chatters (seen on the 2-link elbow, H = 0.016 kg·m², from k_v = 15 at
+    1 kHz). Refuse k_v dt above half the smallest H_ii the arm model has."""
+    H_min = None
+    for i, (t, j) in enumerate(zip(tables, joints)):
+        if j.soft_k_velocity <= 0:
+            continue
+        if H_min is None:
+            H_min = np.min([model.inertia_matrix(q).diagonal() for q in model.configurations(64, seed=7)], axis=0)
+        if j.soft_k_velocity * dt >= 0.5 * H_min[i]:
+            where = "" if "soft_k_velocity" in t.data else f" (from {plant.urdf.path.name}'s <safety_controller>)"
+            raise t.error("soft_k_velocity", f"{j.soft_k_velocity:g} N·m·s/rad{where} is too stiff for "
+                                             f"{1 / dt:g} Hz: k_v dt = {j.soft_k_velocity * dt:.3g} must stay under "
+                                             f"half the joint's smallest inertia {H_min[i]:.3g} kg·m², i.e. "
+                                             f"k_v < {0.5 * H_min[i] / dt:.3g}")
 
 
 def _or(value, default):

@@ -2,7 +2,7 @@
 
 Every tick, before the controller runs, :meth:`SafetyLayer.check` says whether
 the run must stop: a driver reports a fault; feedback is stale (a joint silent
-for more than ``max_stale_ticks``); a joint is outside its hard position limits
+for more than ``max_stale_ticks``) or not finite; a joint is outside its hard position limits
 or faster than its velocity limit; an encoder jumped (the position moved further
 since its last reading than its velocity explains by the trapezoid rule, by more
 than ``encoder_jump_rad``; across a gap in the feedback longer than
@@ -121,6 +121,10 @@ class SafetyLayer:
             return (f"no feedback from joint {self.names[i]} for {state.age_ticks[i]} ticks "
                     f"(limit {lim.max_stale_ticks})")
         q, qd = state.q, state.qd
+        bad = np.flatnonzero(~(np.isfinite(q) & np.isfinite(qd)))
+        if bad.size:  # a float protocol (ODrive, HSP) can carry NaN: nothing downstream can judge it
+            i = bad[0]
+            return f"joint {self.names[i]} reported a non-finite reading (position {q[i]}, velocity {qd[i]})"
         outside = np.flatnonzero((q < lim.position_min_rad) | (q > lim.position_max_rad))
         if outside.size:
             i = outside[0]
@@ -190,11 +194,13 @@ class SafetyLayer:
         lim = self.lim
         finite = np.isfinite(tau)
         safe = np.where(finite, tau, 0.0)
-        events = ()
+        events, lower, upper = (), -np.inf, np.inf
         if state is not None:
-            safe, events = self._brake(safe, state)
+            lower, upper, events = self._soft_bounds(state)
+            safe = np.minimum(np.maximum(safe, lower), upper)
         if self.max_step_nm is not None:
             safe = np.minimum(np.maximum(safe, self.last - self.max_step_nm), self.last + self.max_step_nm)
+            safe = np.minimum(np.maximum(safe, lower), upper)  # the soft limits win over the rate limit
         limit = lim.torque_nm
         if lim.soft_start_s > 0.0 and t_s < lim.soft_start_s:
             limit = limit * (t_s / lim.soft_start_s)
@@ -204,22 +210,24 @@ class SafetyLayer:
         self.last = safe
         return SafeCommand(safe, (safe != tau) | ~finite, not bool(finite.all()), events)
 
-    def _brake(self, tau: np.ndarray, state: JointState) -> tuple[np.ndarray, tuple]:
-        """Beyond a soft limit: no torque outward, and damping while moving outward; or,
-        where soft_k_position is set, the spring-damper bounds of the module docstring."""
+    def _soft_bounds(self, state: JointState) -> tuple[np.ndarray, np.ndarray, tuple]:
+        """The torque bounds of the soft limits [N·m] and the soft_limit events: beyond a soft
+        limit no torque outward and damping while moving outward; or, where soft_k_position is
+        set, the spring-damper bounds of the module docstring."""
         lim, q, qd = self.lim, state.q, state.qd
         brake = -lim.brake_damping_nm_s_rad * qd
         high, low = q > lim.soft_max_rad, q < lim.soft_min_rad
         spring = self._spring
-        tau = np.where(high & ~spring, np.minimum(tau, np.minimum(brake, 0.0)), tau)
-        tau = np.where(low & ~spring, np.maximum(tau, np.maximum(brake, 0.0)), tau)
+        upper = np.where(high & ~spring, np.minimum(brake, 0.0), np.inf)
+        lower = np.where(low & ~spring, np.maximum(brake, 0.0), -np.inf)
         if spring.any():
             k_p, k_v, v_lim = lim.soft_k_position, lim.soft_k_velocity, lim.velocity_max_rad_s
             with np.errstate(invalid="ignore"):  # 0 * inf on the joints without it (not used)
                 v_max = np.clip(-k_p * (q - lim.soft_max_rad), -v_lim, v_lim)
                 v_min = np.clip(-k_p * (q - lim.soft_min_rad), -v_lim, v_lim)
-                upper, lower = -k_v * (qd - v_max), -k_v * (qd - v_min)
-                tau = np.where(spring, np.clip(tau, lower, np.maximum(lower, upper)), tau)
+                s_upper, s_lower = -k_v * (qd - v_max), -k_v * (qd - v_min)
+                upper = np.where(spring, np.maximum(s_lower, s_upper), upper)
+                lower = np.where(spring, s_lower, lower)
         # one event per excursion: re-armed once the joint is back inside by SOFT_LIMIT_REARM_RAD,
         # so a controller leaning on the limit (a limit cycle across it) does not flood the log
         beyond = high | low
@@ -227,6 +235,7 @@ class SafetyLayer:
         well_inside = (q < lim.soft_max_rad - SOFT_LIMIT_REARM_RAD) & (q > lim.soft_min_rad + SOFT_LIMIT_REARM_RAD)
         self._braking = beyond | (self._braking & ~well_inside)
         events = tuple(("soft_limit", f"joint {self.names[i]} at {q[i]:.4f} rad passed its soft limit "
-                                      f"[{lim.soft_min_rad[i]:g}, {lim.soft_max_rad[i]:g}] rad: braking")
+                                      f"[{lim.soft_min_rad[i]:g}, {lim.soft_max_rad[i]:g}] rad: "
+                                      f"{'held by its spring-damper bounds' if spring[i] else 'braking'}")
                        for i in entered)
-        return tau, events
+        return lower, upper, events

@@ -173,12 +173,40 @@ def test_spring_damper_bounds_by_hand():
     assert s.apply(np.array([1.5, 0.0]), state=_state([0.0, 0.0], [0.0, 0.0])).tau_nm[0] == 1.5
 
 
+def test_non_finite_feedback_stops_the_run():
+    s = _layer()
+    assert s.check(_state([0.1, float("nan")], [0.0, 0.0])) == \
+        "joint b reported a non-finite reading (position nan, velocity 0.0)"
+    assert s.check(_state([0.1, 0.0], [float("inf"), 0.0])) == \
+        "joint a reported a non-finite reading (position 0.1, velocity inf)"
+
+
+@pytest.mark.parametrize("spring", [False, True])
+def test_the_soft_limit_wins_over_the_torque_rate_limit(spring):
+    """Found in review: with a rate limit of 1 N·m a tick, a joint past its soft limit and moving
+    out was still sent +1 N·m outward because the rate limit came after the bound."""
+    n = 2
+    kw = dict(soft_k_position=np.array([10.0, 0.0]), soft_k_velocity=np.array([0.5, 0.0])) if spring else {}
+    lim = SafetyLimits(np.full(n, 10.0), np.full(n, -2.0), np.full(n, 2.0), np.full(n, -1.0), np.full(n, 1.0),
+                       np.full(n, np.inf), np.full(n, 0.5), 5, torque_rate_limit_nm_s=1000.0, **kw)
+    s = SafetyLayer(["a", "b"], lim)
+    for _ in range(5):  # ramp up to +5 N·m inside the limits, 1 N·m a tick
+        s.apply(np.array([5.0, 0.0]), state=_state([0.0, 0.0], [0.0, 0.0]))
+    assert s.last[0] == 5.0
+    cmd = s.apply(np.array([5.0, 0.0]), state=_state([1.05, 0.0], [2.5, 0.0]))  # past soft_max, moving out
+    bound = -0.5 * (2.5 - 10.0 * -0.05) if spring else -0.5 * 2.5  # spring: -k_v (q' - v_max); brake: -d q'
+    assert cmd.tau_nm[0] == pytest.approx(bound)  # the bound, though it is a step of more than 1 N·m
+
+
 @pytest.mark.parametrize("keys, message", [
     (["joints.1.soft_k_position=20.0"], r"joints\[1\]\.soft_k_velocity: soft_k_position and soft_k_velocity go "
                                         r"together \(both > 0, or neither\)"),
     (["joints.0.soft_k_velocity=1.0"], r"joints\[0\]\.soft_k_position: soft_k_position and soft_k_velocity go"),
+    (["joints.1.soft_k_position=20.0", "joints.1.soft_k_velocity=15.0"],
+     r"joints\[1\]\.soft_k_velocity: 15 N·m·s/rad is too stiff for 1000 Hz: k_v dt = 0\.015 must stay under half "
+     r"the joint's smallest inertia 0\.0157 kg·m², i\.e\. k_v < 7\.86"),
 ])
-def test_spring_damper_keys_go_together(keys, message):
+def test_spring_damper_config_errors(keys, message):
     from hil.config import ConfigError
     with pytest.raises(ConfigError, match=message):
         load_config(PD, keys)

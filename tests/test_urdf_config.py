@@ -73,9 +73,17 @@ def test_the_urdfs_safety_controller_gives_the_soft_limits(tmp_path):
                                                 "joints.2.soft_k_velocity=0.5"])).lim
     assert (own.soft_min_rad[2], own.soft_max_rad[2]) == (-2.2, 1.9)
     assert (own.soft_k_position[2], own.soft_k_velocity[2]) == (5.0, 0.5)
-    with pytest.raises(ConfigError, match=r"plant\.urdf: .*arm6_sc\.urdf: joint 'elbow_pitch': <safety_controller> "
-                                          r"needs numbers"):
-        load_config(ARM6, _arm6_with_safety_controller(tmp_path, 'soft_lower_limit="low"'))
+    for attrs, problem in (('soft_lower_limit="low" k_velocity="1"', "needs numbers"),
+                           ('k_position="20"', r"needs k_velocity \(the URDF specification requires it\)"),
+                           ('k_position="-20" k_velocity="1"', "k_position and k_velocity must not be negative")):
+        with pytest.raises(ConfigError, match=r"plant\.urdf: .*arm6_sc\.urdf: joint 'elbow_pitch': "
+                                              r"<safety_controller>:? " + problem):
+            load_config(ARM6, _arm6_with_safety_controller(tmp_path, attrs))
+    # ROS URDFs often carry k_velocity = 40: too stiff for the elbow at 500 Hz, refused, saying where it came from
+    with pytest.raises(ConfigError, match=r"joints\[2\]\.soft_k_velocity: 40 N·m·s/rad \(from arm6_sc\.urdf's "
+                                          r"<safety_controller>\) is too stiff for 500 Hz: k_v dt = 0\.08 must stay "
+                                          r"under half the joint's smallest inertia"):
+        load_config(ARM6, _arm6_with_safety_controller(tmp_path, 'k_position="20" k_velocity="40"'))
 
 
 def test_urdf_config_errors(tmp_path):

@@ -108,16 +108,20 @@ def _safety_controllers(path: Path) -> dict[str, dict]:
     except ET.ParseError as e:
         raise ValueError(f"{path}: cannot read the URDF: {e}") from None
     out = {}
-    for joint in root.iter("joint"):
+    for joint in root.findall("joint"):  # the robot's joints (not a <transmission>'s)
         sc = joint.find("safety_controller")
         if sc is None:
             continue
+        where = f"{path}: joint {joint.get('name')!r}: <safety_controller>"
+        if sc.get("k_velocity") is None:
+            raise ValueError(f"{where} needs k_velocity (the URDF specification requires it)")
         try:
-            out[joint.get("name")] = {ours: float(sc.get(theirs)) for theirs, ours in keys.items()
-                                      if sc.get(theirs) is not None}
+            values = {ours: float(sc.get(theirs)) for theirs, ours in keys.items() if sc.get(theirs) is not None}
         except ValueError:
-            raise ValueError(f"{path}: joint {joint.get('name')!r}: <safety_controller> needs numbers, got "
-                             f"{dict(sc.attrib)}") from None
+            raise ValueError(f"{where} needs numbers, got {dict(sc.attrib)}") from None
+        if values.get("k_position", 0.0) < 0 or values["k_velocity"] < 0:
+            raise ValueError(f"{where}: k_position and k_velocity must not be negative, got {dict(sc.attrib)}")
+        out[joint.get("name")] = values
     return out
 
 
