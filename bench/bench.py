@@ -1,22 +1,41 @@
-"""Benchmark: lockstep speed and realtime timing of the 2-link arm at 1 kHz under PD
-(configs/two_link_pd.toml) and under the main job's Slotine-Li law (configs/two_link_sim.toml),
-and that law in real time against the plant process over SLCAN (configs/two_link_can_process.toml).
+"""Benchmark of issue 12's targets ("Hold the rate"), every realtime figure next to the
+machine's own floor: :func:`hil.clock.measure_floor`, a bare loop that sleeps and spins
+to each deadline exactly as the realtime clock does and does no work, measured for the
+same duration right before each realtime case (under the same load and priority): by
+the runner itself when it can (``loop.floor_s``, stored in the log), else by the bench.
 
-    python bench/bench.py            # 10 s lockstep + 10 s realtime, full logging
-    python bench/bench.py --quick    # 2 s each
+Sections (``--only NAME``, repeatable, runs some of them):
 
-Then the 6-DOF arm (configs/arm6_sim.toml, 500 Hz realtime against the plant process
-on two SLCAN buses), and analysis speed: a long lockstep log (200 s, 200k ticks;
-20 s with --quick) read by ``hil analyze``'s reader from its columnar blocks and,
-for comparison, from the per-tick JSON messages.
+    lockstep   the main job (configs/two_link_sim.toml) and the 6-DOF PID+MRAC arm
+               (configs/arm6_pid_mrac.toml) in lockstep: x real time, per-stage
+               p50/p99 from the log's /timing, and the rest of a tick (the plant)
+    process    1 kHz realtime, plant in its own process, over SLCAN and over the HSP
+               serial board (two_link_can_process.toml, two_link_serial_process.toml):
+               overruns and p99 lateness against the floor, compute p50/p99
+    priority   the same two with loop.realtime_priority = 50 (root only, else skipped)
+    hog        the main job in realtime in-process, N runs with one core-hogging
+               process started by the bench: safety stops, compute p99
+    arm6       the 6-DOF arm, 500 Hz realtime against its plant process (configs/arm6_sim.toml)
+    analysis   reading a long lockstep log from its columnar blocks and from its JSON messages
 
-Prints a Markdown table (paste into README). Measured on whatever machine runs
-it; an idle machine is needed for meaningful realtime figures.
+    python bench/bench.py                 # 10 s realtime cases, 10 hog runs of 10 s (about 7 min)
+    python bench/bench.py --quick         # 2 s cases, 3 hog runs of 3 s (about 1 min): a check, not figures
+    python bench/bench.py --only process  # one section
+    python bench/bench.py --readme        # also put the block into README.md between its bench markers
+
+Prints one Markdown block (machine line, a table per section, the targets table) on
+stdout; progress goes to stderr. A case that fails (a safety stop, a missing
+permission) is a row saying so. An idle machine is needed for meaningful figures.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import datetime
+import os
 import platform
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,59 +44,162 @@ import numpy as np
 
 from hil import analysis
 from hil.analysis import analyze, read_log
+from hil.clock import measure_floor
 from hil.config import load_config
 from hil.runner import run, with_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+START, END = "<!-- bench:start -->", "<!-- bench:end -->"
+SECTIONS = ("lockstep", "process", "priority", "hog", "arm6", "analysis")
+STAGES = ("read_us", "control_us", "write_us", "compute_us", "log_us")
+PROCESS_CONFIGS = ("two_link_can_process.toml", "two_link_serial_process.toml")
+PRIORITY = 50
 
 
-def _p(x, q):
+def say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+def _f(x, spec: str = ".1f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def _pct(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q))
 
 
-def bench(config: str, clock: str, duration_s: float, out: Path) -> dict:
-    cfg = with_overrides(load_config(ROOT / "configs" / config), clock, duration_s)
+def _ratio(run_value: float | None, floor_value: float | None) -> float | None:
+    if run_value is None or floor_value is None or not floor_value > 0:
+        return None
+    return run_value / floor_value
+
+
+def _config(name: str, clock: str, duration_s: float, overrides=()):
+    return with_overrides(load_config(ROOT / "configs" / name, list(overrides)), clock, duration_s)
+
+
+@contextlib.contextmanager
+def _fifo(priority: int):
+    """This process at SCHED_FIFO ``priority`` for a while (0: unchanged), as the runner does."""
+    if not priority:
+        yield
+        return
+    old = (os.sched_getscheduler(0), os.sched_getparam(0))
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, *old)
+
+
+def floor_for(duration_s: float, period_s: float, priority: int = 0) -> dict:
+    with _fifo(priority):
+        return measure_floor(duration_s, period_s)
+
+
+def log_timing(path: Path) -> dict:
+    """Ticks, overrun share, lateness and per-stage figures of a log's /timing (also of a
+    run that stopped: its log is closed all the same)."""
+    tim = read_log(path, topics=("/timing",)).topics["/timing"]
+    if "lateness_us" not in tim or not len(tim["lateness_us"]):
+        return {"ticks": 0}
+    late = tim["lateness_us"]
+    return {"ticks": int(len(late)), "overrun_pct": 100.0 * float(np.mean(tim["overrun"])),
+            "lateness": (_pct(late, 50), _pct(late, 99), float(np.max(late))),
+            "stages": {k: (_pct(tim[k], 50), _pct(tim[k], 99), float(np.mean(tim[k]))) for k in STAGES if k in tim},
+            "compute": np.asarray(tim["compute_us"])}
+
+
+def runner_floor(path: Path) -> dict | None:
+    """The floor the runner itself stored in the log (``hil.timing_floor``), if it does."""
+    try:
+        return analysis.timing_floor(read_log(path, topics=()))
+    except Exception:
+        return None
+
+
+# -- the cases ------------------------------------------------------------------
+
+
+def lockstep_case(config: str, duration_s: float, out: Path) -> dict:
+    cfg = _config(config, "lockstep", duration_s)
     res = run(cfg, out)
-    tim = read_log(res.log_path, topics=("/timing",)).topics["/timing"]
-    phases = {k: tim[k] for k in ("read_us", "control_us", "write_us", "log_us")}
-    per_tick_wall_us = res.wall_s / res.loop.ticks * 1e6
-    accounted = sum(np.mean(v) for v in phases.values())
-    return {
-        "config": config, "clock": clock, "ticks": res.loop.ticks, "wall_s": res.wall_s,
-        "speed": res.loop.ticks * cfg.loop.period_s / res.wall_s,
-        "tick_us": per_tick_wall_us,
-        "phases": {k: (float(np.median(v)), _p(v, 99)) for k, v in phases.items()},
-        # lockstep: the rest of a tick is the simulated plant (integration + its bus traffic)
-        "plant_us": per_tick_wall_us - accounted if clock == "lockstep" else None,
-        "lateness": (_p(tim["lateness_us"], 50), _p(tim["lateness_us"], 99), float(np.max(tim["lateness_us"]))),
-        "overrun_pct": 100.0 * float(np.mean(tim["overrun"])),
-        "dropped": res.dropped_ticks,
-    }
+    t = log_timing(res.log_path)
+    tick_us = res.wall_s / res.loop.ticks * 1e6
+    st = t["stages"]
+    return {"config": config, "ticks": res.loop.ticks, "rate_hz": cfg.loop.rate_hz, "wall_s": res.wall_s,
+            "speed": res.loop.ticks * cfg.loop.period_s / res.wall_s, "tick_us": tick_us, "stages": st,
+            # the rest of a lockstep tick is the simulated plant (integration and its side of the bus)
+            "rest_us": tick_us - st["compute_us"][2] - st["log_us"][2], "dropped": res.dropped_ticks}
 
 
-def machine_floor(duration_s: float, period_s: float = 1e-3, spin_s: float = 2e-4) -> tuple:
-    """Lateness of a bare sleep-then-spin loop doing nothing: this machine's own jitter."""
-    lat = []
-    t0 = time.perf_counter()
-    for k in range(int(duration_s / period_s)):
-        deadline = t0 + k * period_s
-        remaining = deadline - time.perf_counter()
-        if remaining > spin_s:
-            time.sleep(remaining - spin_s)
-        while time.perf_counter() < deadline:
-            pass
-        lat.append((time.perf_counter() - deadline) * 1e6)
-    lat = np.array(lat)
-    return _p(lat, 50), _p(lat, 99), float(lat.max()), 100.0 * float(np.mean(lat > period_s * 1e6))
+def realtime_case(config: str, duration_s: float, out: Path, priority: int = 0) -> dict:
+    """The floor for ``duration_s`` at the loop's period (and priority), then the run.
+
+    A runner that measures the floor itself (``loop.floor_s``: right before the loop,
+    under the run's own settings, stored as ``hil.timing_floor``) is asked for one of
+    ``duration_s``; otherwise the bench measures it here, just before the run."""
+    overrides = [f"loop.realtime_priority={priority}"] if priority else []
+    cfg = _config(config, "realtime", duration_s, overrides)
+    by_runner = hasattr(cfg.loop, "floor_s")
+    if by_runner:
+        cfg = _config(config, "realtime", duration_s, [*overrides, f"loop.floor_s={float(duration_s)!r}"])
+    row = {"config": config, "priority": priority, "rate_hz": cfg.loop.rate_hz, "floor_by": "runner" if by_runner
+           else "bench"}
+    row["floor"] = None if by_runner else floor_for(duration_s, cfg.loop.period_s, priority)
+    try:
+        res = run(cfg, out)
+        row["dropped"] = res.dropped_ticks
+    except Exception as e:  # a safety stop is a result too; its log says how far it got
+        row["error"] = first_line(e)
+    if out.exists():
+        with contextlib.suppress(Exception):
+            row |= log_timing(out)
+        if by_runner:
+            row["floor"] = runner_floor(out)
+    return row
+
+
+def hog_section(runs: int, duration_s: float, tmp: Path) -> dict:
+    """The main job in realtime in-process, ``runs`` times, next to one process that
+    keeps a core busy (started here, ended by its pid)."""
+    rows = []
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.2)  # let it start spinning
+        for i in range(runs):
+            say(f"  hog run {i + 1}/{runs}")
+            try:
+                rows.append(realtime_case("two_link_sim.toml", duration_s, tmp / f"hog-{i}.mcap"))
+            except Exception as e:
+                rows.append({"config": "two_link_sim.toml", "error": first_line(e)})
+    finally:
+        hog.terminate()
+        try:
+            hog.wait(5)
+        except subprocess.TimeoutExpired:
+            hog.kill()
+            hog.wait()
+    computes = [r["compute"] for r in rows if "compute" in r]
+    pooled = np.concatenate(computes) if computes else np.zeros(0)
+    return {"rows": rows, "runs": runs, "duration_s": duration_s,
+            "stops": sum(1 for r in rows if "error" in r),
+            "compute": (_pct(pooled, 50), _pct(pooled, 99)) if pooled.size else None}
 
 
 def analysis_speed(duration_s: float, out: Path) -> dict:
-    res = run(with_overrides(load_config(ROOT / "configs" / "two_link_pd.toml"), "lockstep", duration_s), out)
+    res = run(_config("two_link_pd.toml", "lockstep", duration_s), out)
     t = time.perf_counter()
     analyze(res.log_path)
     columns_s = time.perf_counter() - t
     columnar = analysis._columns
-    analysis._columns = lambda reader, topics: None  # the per-tick JSON messages instead
+    analysis._columns = lambda reader, topics, progress=None: None  # the per-tick JSON messages instead
     try:
         t = time.perf_counter()
         analyze(res.log_path)
@@ -88,46 +210,231 @@ def analysis_speed(duration_s: float, out: Path) -> dict:
             "json": res.loop.ticks / json_s}
 
 
+def _guarded(results: dict, key, name: str, fn, *args) -> None:
+    say(f"{name} ...")
+    try:
+        results[key] = fn(*args)
+    except Exception as e:  # one failing case is a row, not the end of the bench
+        results[key] = {"error": first_line(e)}
+
+
+def run_bench(sections, quick: bool) -> dict:
+    d = 2.0 if quick else 10.0
+    results: dict = {"quick": quick, "d": d, "load_before": os.getloadavg(), "root": os.geteuid() == 0,
+                     "floor_by": "bench"}
+    with contextlib.suppress(Exception):
+        if hasattr(_config("two_link_sim.toml", "realtime", d).loop, "floor_s"):
+            results["floor_by"] = "runner"
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        if "lockstep" in sections:
+            for config in ("two_link_sim.toml", "arm6_pid_mrac.toml"):
+                _guarded(results, ("lockstep", config), f"lockstep {config}", lockstep_case, config, d,
+                         tmp / f"lockstep-{config}.mcap")
+        if "process" in sections:
+            for config in PROCESS_CONFIGS:
+                _guarded(results, ("process", config), f"realtime {config}", realtime_case, config, d,
+                         tmp / f"process-{config}.mcap")
+        if "priority" in sections:
+            if results["root"]:
+                for config in PROCESS_CONFIGS:
+                    _guarded(results, ("priority", config), f"realtime {config} at SCHED_FIFO {PRIORITY}",
+                             realtime_case, config, d, tmp / f"priority-{config}.mcap", PRIORITY)
+            else:
+                results["priority_skipped"] = (f"not run as root (euid {os.geteuid()}): SCHED_FIFO needs root "
+                                               "or an rtprio limit")
+        if "hog" in sections:
+            _guarded(results, "hog", "realtime two_link_sim.toml next to a core hog", hog_section,
+                     3 if quick else 10, 3.0 if quick else 10.0, tmp)
+        if "arm6" in sections:
+            _guarded(results, "arm6", "realtime arm6_sim.toml", realtime_case, "arm6_sim.toml", d, tmp / "arm6.mcap")
+        if "analysis" in sections:
+            _guarded(results, "analysis", "analysis speed", analysis_speed, 10.0 if quick else 60.0,
+                     tmp / "long.mcap")
+    results["load_after"] = os.getloadavg()
+    return results
+
+
+# -- the report -----------------------------------------------------------------
+
+
+def processor() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _late(t) -> str:
+    return "/".join(f"{x:.0f}" for x in t) if t else "-"
+
+
+def _floor_late(fl: dict | None) -> str:
+    return f"{fl['p50_us']:.0f}/{fl['p99_us']:.0f}/{fl['max_us']:.0f}" if fl else "-"
+
+
+def _share(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}%"
+
+
+def _x(r: float | None) -> str:
+    return "-" if r is None else f"{r:.1f}x"
+
+
+def _realtime_table(rows: list[dict], first: str) -> list[str]:
+    out = [f"| {first} | ticks | overruns | floor overruns | overruns x floor | lateness p50/p99/max [µs] "
+           "| floor p50/p99/max [µs] | p99 x floor | compute p50/p99 [µs] | dropped | result |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for label, r in rows:
+        fl = r.get("floor")
+        st = r.get("stages", {})
+        co = st.get("compute_us")
+        over = r.get("overrun_pct")
+        p99 = r["lateness"][1] if r.get("lateness") else None
+        out.append(f"| {label} | {r.get('ticks', '-')} | {_share(over)} | {_share(fl and fl['overrun_pct'])} "
+                   f"| {_x(_ratio(over, fl and fl['overrun_pct']))} | {_late(r.get('lateness'))} | {_floor_late(fl)} "
+                   f"| {_x(_ratio(p99, fl and fl['p99_us']))} | {_f(co and co[0])} / {_f(co and co[1])} "
+                   f"| {r.get('dropped', '-')} | {r.get('error', 'completed')} |")
+    return out
+
+
+def report(res: dict) -> tuple[str, list[tuple[str, str, bool | None]]]:
+    la, lb = res["load_before"], res["load_after"]
+    lines = [f"machine: {processor()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+             f"{datetime.date.today().isoformat()}, load average {la[0]:.2f} / {la[1]:.2f} / {la[2]:.2f} before "
+             f"(1/5/15 min; {lb[0]:.2f} after){', --quick' if res['quick'] else ''}. Every realtime case is next "
+             f"to the machine floor: a bare sleep-and-spin loop like the realtime clock's wait, doing no work, "
+             f"measured for the same time right before it "
+             + ("by the runner, under the run's own settings (`loop.floor_s`)." if res["floor_by"] == "runner"
+                else "by the bench."), ""]
+    targets: list[tuple[str, str, bool | None]] = []
+
+    def target(name: str, measured: str, met: bool | None) -> None:
+        targets.append((name, measured, met))
+
+    lock = [(c, res[("lockstep", c)]) for c in ("two_link_sim.toml", "arm6_pid_mrac.toml") if ("lockstep", c) in res]
+    if lock:
+        lines += [f"Lockstep, {res['d']:g} s simulated. Stages p50 / p99 [µs] from the log's /timing; rest = wall "
+                  "per tick minus the loop's stages (mean): the simulated plant.", "",
+                  "| config | rate | ticks | wall [s] | x real time | tick [µs] | read | control | write | compute "
+                  "| log | rest (plant) [µs] |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for c, r in lock:
+            if "error" in r:
+                lines.append(f"| `{c}` | | | | | | | | | | | {r['error']} |")
+                continue
+            st = " | ".join(f"{r['stages'][k][0]:.1f} / {r['stages'][k][1]:.1f}" for k in STAGES)
+            lines.append(f"| `{c}` | {r['rate_hz']:g} Hz | {r['ticks']} | {r['wall_s']:.2f} | {r['speed']:.1f} "
+                         f"| {r['tick_us']:.1f} | {st} | {r['rest_us']:.1f} |")
+        lines.append("")
+        for c, goal in (("two_link_sim.toml", "≥ 20x real time (aim 50x)"), ("arm6_pid_mrac.toml", "≥ 5x real time")):
+            r = res.get(("lockstep", c))
+            if r is not None:
+                floor = 20.0 if c == "two_link_sim.toml" else 5.0
+                target(f"`{c}` lockstep {goal}", r.get("error") or f"{r['speed']:.1f}x",
+                       None if "error" in r else r["speed"] >= floor)
+
+    def rt_targets(section: str, rows):
+        for c, r in rows:
+            fl, over = r.get("floor"), r.get("overrun_pct")
+            p99 = r["lateness"][1] if r.get("lateness") else None
+            if over is None or fl is None:  # nothing measured (it could not start): no verdict
+                goals = (": overruns and p99 lateness ≤ 2x the floor's" if section == "process"
+                         else f" at SCHED_FIFO {PRIORITY}: p99 lateness ≤ 100 µs, overruns ≤ 0.1%")
+                target(f"`{c}`{goals}", r.get("error", "not measured"), None)
+                continue
+            # a run that stopped did not hold the rate: its figures (up to the stop) and "no"
+            stopped = " (the run stopped)" if "error" in r else ""
+            if section == "process":
+                target(f"`{c}`: overruns ≤ 2x the floor's", f"{over:.2f}% vs {fl['overrun_pct']:.2f}% "
+                       f"({_x(_ratio(over, fl['overrun_pct']))}){stopped}",
+                       not stopped and over <= 2 * fl["overrun_pct"])
+                target(f"`{c}`: p99 lateness ≤ 2x the floor's", f"{p99:.0f} µs vs {fl['p99_us']:.0f} µs "
+                       f"({_x(_ratio(p99, fl['p99_us']))}){stopped}", not stopped and p99 <= 2 * fl["p99_us"])
+            else:
+                target(f"`{c}` at SCHED_FIFO {PRIORITY}: p99 lateness ≤ 100 µs", f"{p99:.0f} µs{stopped}",
+                       not stopped and p99 <= 100.0)
+                target(f"`{c}` at SCHED_FIFO {PRIORITY}: overruns ≤ 0.1%", f"{over:.2f}%{stopped}",
+                       not stopped and over <= 0.1)
+
+    for section, title in (("process", "Realtime 1 kHz, plant in its own process"),
+                           ("priority", f"The same at `loop.realtime_priority = {PRIORITY}` (SCHED_FIFO; the floor "
+                                        "measured at the same priority)")):
+        rows = [(c, res[(section, c)]) for c in PROCESS_CONFIGS if (section, c) in res]
+        if section == "priority" and "priority_skipped" in res:
+            lines += [f"{title}: skipped, {res['priority_skipped']}.", ""]
+            for c in PROCESS_CONFIGS:
+                target(f"`{c}` at SCHED_FIFO {PRIORITY}: p99 ≤ 100 µs, overruns ≤ 0.1%", "skipped (not root)", None)
+            continue
+        if not rows:
+            continue
+        lines += [f"{title}, {res['d']:g} s each:", "", *_realtime_table([(f"`{c}`", r) for c, r in rows], "config"), ""]
+        rt_targets(section, rows)
+
+    if "hog" in res:
+        h = res["hog"]
+        if "rows" not in h:
+            lines += [f"Realtime in-process next to a core hog: failed: {h['error']}", ""]
+            target("main job realtime next to a core hog: 0 safety stops in 10 runs", h["error"], None)
+        else:
+            lines += [f"Realtime in-process, the main job (`two_link_sim.toml --clock realtime`), {h['runs']} runs of "
+                      f"{h['duration_s']:g} s while one other process keeps a core busy:", "",
+                      *_realtime_table([(f"run {i + 1}", r) for i, r in enumerate(h["rows"])], "run"), ""]
+            co = h["compute"]
+            lines += [f"{h['stops']} of {h['runs']} runs stopped; compute p50 / p99 over all their ticks: "
+                      f"{_f(co and co[0])} / {_f(co and co[1])} µs.", ""]
+            target("main job realtime next to a core hog: 0 safety stops in 10 runs",
+                   f"{h['stops']} in {h['runs']}", h["stops"] == 0 if h["runs"] >= 10 else (False if h["stops"] else None))
+            target("main job realtime next to a core hog: compute p99 ≤ 150 µs", f"{co[1]:.0f} µs" if co else "-",
+                   None if co is None else co[1] <= 150.0)
+
+    if "arm6" in res:
+        lines += [f"6-DOF arm (`arm6_sim.toml`), 500 Hz realtime against its plant process on two SLCAN buses, "
+                  f"{res['d']:g} s:", "", *_realtime_table([("`arm6_sim.toml`", res["arm6"])], "config"), ""]
+
+    if "analysis" in res:
+        s = res["analysis"]
+        if "error" in s:
+            lines += [f"Analysis speed: failed: {s['error']}", ""]
+        else:
+            lines += [f"Analysis of a {s['ticks']}-tick 2-joint log ({s['mb']:.0f} MB): {s['columns']:,.0f} ticks/s "
+                      f"from the columnar blocks, {s['json']:,.0f} ticks/s from the JSON messages.", ""]
+        target("analysis ≥ 200 000 ticks/s", s.get("error") or f"{s['columns']:,.0f} ticks/s",
+               None if "error" in s else s["columns"] >= 200_000)
+
+    if targets:
+        lines += ["Targets:", "", "| target | measured | met |", "|---|---|---|"]
+        for name, measured, met in targets:
+            lines.append(f"| {name} | {measured} | {'-' if met is None else 'yes' if met else 'no'} |")
+    return "\n".join(lines).rstrip() + "\n", targets
+
+
+def put_in_readme(block: str, readme: Path = README) -> None:
+    text = readme.read_text()
+    if text.count(START) != 1 or text.count(END) != 1 or text.index(START) > text.index(END):
+        raise SystemExit(f"bench: {readme} needs one {START} ... {END} pair")
+    head, rest = text.split(START)
+    _, tail = rest.split(END)
+    readme.write_text(f"{head}{START}\n{block}{END}{tail}")
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="short runs: a check that everything runs, not figures")
+    ap.add_argument("--only", action="append", choices=SECTIONS, metavar="NAME",
+                    help=f"run only this section (repeatable): {', '.join(SECTIONS)}")
+    ap.add_argument("--readme", action="store_true", help="replace README.md's figures between its bench markers")
     args = ap.parse_args()
-    d = 2.0 if args.quick else 10.0
-    with tempfile.TemporaryDirectory() as tmp:
-        results = [bench(config, clock, d, Path(tmp) / f"{clock}-{config}.mcap")
-                   for config in ("two_link_pd.toml", "two_link_sim.toml") for clock in ("lockstep", "realtime")]
-        # the same law against the plant in its own process, over python-can's slcan on a pty
-        results.append(bench("two_link_can_process.toml", "realtime", d, Path(tmp) / "process.mcap"))
-    floor = machine_floor(d)
-    print(f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}, "
-          f"{time.strftime('%Y-%m-%d')}; 2-link arm, 1 kHz, 2 MIT joints on python-can 'virtual', every tick logged\n")
-    print("| config | clock | ticks | wall [s] | x real time | tick [us] | read p50/p99 | control p50/p99 "
-          "| write p50/p99 | log p50/p99 | plant [us] | lateness p50/p99/max [us] | overruns | dropped |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for r in results:
-        ph = " | ".join(f"{a:.1f} / {b:.1f}" for a, b in r["phases"].values())
-        plant = f"{r['plant_us']:.1f}" if r["plant_us"] is not None else (
-            "(own process)" if "process" in r["config"] else "(own thread)")
-        la = "/".join(f"{x:.0f}" for x in r["lateness"])
-        print(f"| `{r['config']}` | {r['clock']} | {r['ticks']} | {r['wall_s']:.2f} | {r['speed']:.1f} | {r['tick_us']:.1f} | {ph} "
-              f"| {plant} | {la} | {r['overrun_pct']:.2f}% | {r['dropped']} |")
-    print(f"| bare sleep+spin loop, no work | (machine floor) | {int(d * 1000)} | | | | | | | | | "
-          f"{floor[0]:.0f}/{floor[1]:.0f}/{floor[2]:.0f} | {floor[3]:.2f}% (> 1 period late) | |")
-    with tempfile.TemporaryDirectory() as tmp:
-        try:
-            arm6 = bench("arm6_sim.toml", "realtime", max(d, 4.0), Path(tmp) / "arm6.mcap")
-        except Exception as e:  # a safety stop is a result too
-            arm6 = str(e).splitlines()[0]
-        speed = analysis_speed(20.0 if args.quick else 200.0, Path(tmp) / "long.mcap")
-    if isinstance(arm6, str):
-        print(f"\n6-DOF arm, 500 Hz realtime, plant process on two SLCAN buses: stopped: {arm6}")
-    else:
-        ph = " | ".join(f"{a:.0f} / {b:.0f}" for a, b in arm6["phases"].values())
-        print(f"\n6-DOF arm, 500 Hz realtime, plant process on two SLCAN buses: {arm6['ticks']} ticks, read/control/"
-              f"write/log p50/p99 [us] {ph}, lateness p50/p99/max {'/'.join(f'{x:.0f}' for x in arm6['lateness'])} "
-              f"us, overruns {arm6['overrun_pct']:.2f}%")
-    print(f"\nanalysis of a {speed['ticks']}-tick 2-joint log ({speed['mb']:.0f} MB): {speed['columns']:,.0f} ticks/s "
-          f"from the columnar blocks, {speed['json']:,.0f} ticks/s from the JSON messages")
+    if args.readme and args.only:
+        ap.error("--readme needs every section (drop --only)")
+    results = run_bench(args.only or SECTIONS, args.quick)
+    block, _ = report(results)
+    print(block, end="")
+    if args.readme:
+        put_in_readme(block)
+        say(f"bench: {README} updated")
 
 
 if __name__ == "__main__":

@@ -227,6 +227,25 @@ def _pct(x: np.ndarray) -> dict:
     return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)), "max": float(np.max(x))}
 
 
+FLOOR_KEYS = ("ticks", "period_s", "p50_us", "p99_us", "max_us", "overrun_pct")
+
+
+def timing_floor(log: Log) -> dict | None:
+    """The machine floor measured right before a realtime run (metadata ``hil.timing_floor``:
+    :func:`hil.clock.measure_floor`'s figures and ``duration_s``, as strings), as floats;
+    None when the log has none (lockstep runs, older logs) or it cannot be read."""
+    record = log.metadata.get("hil.timing_floor")
+    if record is None:
+        return None
+    try:
+        floor = {k: float(record[k]) for k in FLOOR_KEYS}
+        if "duration_s" in record:
+            floor["duration_s"] = float(record["duration_s"])
+    except (KeyError, ValueError, TypeError):
+        return None
+    return floor
+
+
 def parse_window(text: str | None) -> tuple[float, float]:
     """``START:END`` in seconds, either side may be empty."""
     if not text:
@@ -305,6 +324,7 @@ def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = Non
             "lateness_us": _pct(tim["lateness_us"][tsel]),
             "compute_us": _pct(tim["compute_us"][tsel]),
             "overruns": int(np.sum(tim["overrun"][tsel])),
+            "floor": timing_floor(log),  # the machine's own lateness before the run, or None
         },
         "lyapunov": lyapunov,
         "events": [{"t_s": e["t_s"], "kind": e["kind"], "message": e["message"]} for e in log.events],

@@ -17,6 +17,7 @@ from firmware_bridge.transport import BusOpenError
 from hil.analysis import LogError, analyze
 from hil.arm import DriverTimeout
 from hil.config import SERIAL_BOARD, ConfigError, bus_load_of, load_config
+from hil.log_writer import LogWriterError
 from hil.loop import ControllerFault
 from hil.safety import SafetyStop
 
@@ -25,6 +26,19 @@ def _fmt(x, spec: str) -> str:
     """``format(x, spec)``, or a dash as wide as the spec asks for when x is None."""
     width = int(spec.split(".")[0]) if spec[:1].isdigit() else 0
     return "-".rjust(width) if x is None else format(x, spec)
+
+
+def _times(run: float | None, floor: float) -> str:
+    """``run`` as a multiple of ``floor``: ``2.5x``; a dash when it has no meaning."""
+    return "-" if run is None or not floor > 0 else f"{run / floor:.1f}x"
+
+
+def floor_line(fl: dict, overrun_pct: float, p99_us: float | None) -> str:
+    """The machine floor (``hil.timing_floor``) and this run's overruns and p99 lateness against it."""
+    over = (f"overruns {overrun_pct:.2f}% = {_times(overrun_pct, fl['overrun_pct'])} the floor"
+            if fl["overrun_pct"] > 0 else f"overruns {overrun_pct:.2f}%, none at the floor")
+    return (f"machine floor [us]  lateness p50 {fl['p50_us']:.1f}  p99 {fl['p99_us']:.1f}  max {fl['max_us']:.1f}  "
+            f"overruns {fl['overrun_pct']:.2f}%  (this run: {over}, p99 {_times(p99_us, fl['p99_us'])})")
 
 
 def format_summary(m: dict) -> str:
@@ -48,6 +62,8 @@ def format_summary(m: dict) -> str:
     lines.append(f"timing [us]  lateness p50 {_fmt(la['p50'], '.1f')}  p99 {_fmt(la['p99'], '.1f')}  "
                  f"max {_fmt(la['max'], '.1f')}   compute p50 {_fmt(co['p50'], '.1f')}  p99 {_fmt(co['p99'], '.1f')}  "
                  f"max {_fmt(co['max'], '.1f')}   overruns {t['overruns']}")
+    if t.get("floor"):
+        lines.append(floor_line(t["floor"], 100.0 * t["overruns"] / m["ticks"] if m["ticks"] else 0.0, la["p99"]))
     if m.get("lyapunov"):
         ly = m["lyapunov"]
         lines.append(f"Lyapunov V  {ly['V_initial']:.6g} -> {ly['V_final']:.6g}, largest one-tick increase "
@@ -88,6 +104,9 @@ def cmd_run(args) -> int:
     except can.CanError as e:
         print(f"hil: CAN bus error: {e}; stop frames sent where the bus allowed", file=sys.stderr)
         return 1
+    except LogWriterError as e:  # the log stopped taking ticks mid-run: the run was stopped for it
+        print(f"hil: {e}; drivers stopped", file=sys.stderr)
+        return 3
     except OSError as e:
         print(f"hil: {e}", file=sys.stderr)
         return 2

@@ -72,14 +72,28 @@ class LockstepClock(Clock):
 
 class RealtimeClock(Clock):
     """Wall clock (``time.perf_counter``). Sleeps to ``spin_s`` before the deadline,
-    then spins, because sleep overshoots by tens of microseconds."""
+    then spins, because sleep overshoots by tens of microseconds.
 
-    def __init__(self, period_s: float, spin_s: float = 2e-4):
+    ``advance`` (an in-process simulated plant's ``step_to``): the plant is served
+    from the loop's own thread, so it never waits for the interpreter behind the
+    loop. Tick k's wait first moves the plant to t_k, as the lockstep clock does
+    (it takes the commands already sent and answers with the state at t_k), then
+    sleeps to the deadline: the physics is lockstep's, the plant's cost falls in
+    the idle part of the period, and a tick whose work and plant do not fit in
+    the period overruns.
+    """
+
+    def __init__(self, period_s: float, spin_s: float = 2e-4, advance: Callable[[float], None] | None = None):
         super().__init__(period_s)
         self.spin_s = spin_s
+        self.advance = advance
+        self.t = 0.0  # the served plant's time [s]
 
     def wait_tick(self, k: int) -> float:
         t_k = k * self.period_s
+        if self.advance is not None and t_k > self.t:
+            self.advance(t_k)
+            self.t = t_k
         deadline = self.wall_t0 + t_k
         remaining = deadline - time.perf_counter()
         if remaining > self.spin_s:
@@ -96,6 +110,37 @@ class RealtimeClock(Clock):
 
     def settle(self, duration_s: float) -> None:
         time.sleep(duration_s)
+        if self.advance is not None:
+            self.advance(self.t)  # answer what was sent, without moving the world
 
     def elapse(self, duration_s: float) -> None:
         time.sleep(duration_s)
+        if self.advance is not None:
+            self.t += duration_s
+            self.advance(self.t)
+
+
+def measure_floor(duration_s: float, period_s: float, spin_s: float = 2e-4) -> dict[str, float]:
+    """This machine's own timing floor: a bare loop that sleeps and spins to each
+    deadline exactly as :class:`RealtimeClock` does, and does no work. Its lateness
+    is what the OS and the interpreter cost before any tick does anything.
+
+    Returns ``ticks``, ``period_s``, lateness ``p50_us``, ``p99_us``, ``max_us`` and
+    ``overrun_pct`` (the share of ticks that started more than one period late).
+    Blocks for ``duration_s``.
+    """
+    n = max(1, int(round(duration_s / period_s)))
+    late = [0.0] * n
+    t0 = time.perf_counter()
+    for k in range(n):
+        deadline = t0 + k * period_s
+        remaining = deadline - time.perf_counter()
+        if remaining > spin_s:
+            time.sleep(remaining - spin_s)
+        while (now := time.perf_counter()) < deadline:
+            pass
+        late[k] = now - deadline
+    late.sort()
+    pct = lambda p: late[min(n - 1, int(p / 100.0 * n))] * 1e6  # noqa: E731
+    return {"ticks": float(n), "period_s": period_s, "p50_us": pct(50), "p99_us": pct(99), "max_us": late[-1] * 1e6,
+            "overrun_pct": 100.0 * sum(1 for x in late if x > period_s) / n}

@@ -45,6 +45,9 @@ class LoopConfig:
     duration_s: float
     clock: str
     realtime_priority: int  # SCHED_FIFO priority of the loop thread in realtime runs; 0 = normal
+    cpu: int | None = None  # the CPU the loop's process is pinned to in realtime runs (None: any)
+    mlockall: bool = False  # lock the loop's memory in RAM in realtime runs (no page faults)
+    floor_s: float = 0.5  # the machine floor measured before a realtime run [s]; 0: none
 
     @property
     def period_s(self) -> float:
@@ -156,6 +159,7 @@ class SafetyConfig:
 class LogConfig:
     path: Path | None  # None: runs/<config stem>-<start time>.mcap, never overwriting
     flush_interval_s: float  # at most this much of the log is lost if the process is killed
+    writer: str = "process"  # "process": a writer process fed by a shared-memory ring; "inline": the loop's thread
 
 
 @dataclass(frozen=True)
@@ -272,13 +276,14 @@ def parse_config(raw: dict, source: Path) -> Config:
     plant = _plant(root.table("plant", required=True), n, names, source)
     if plant.urdf is not None:
         joints = _with_urdf_limits(plant, joints, joint_tables)
-    # A simulated plant answers on python-can's in-process 'virtual' bus, on a kernel vcan
-    # ('socketcan'), behind its process's SLCAN adapters, or as a serial board.
-    wanted = ("slcan",) if plant.process else ("virtual", "socketcan")
+    # A simulated plant answers on an in-process bus ('inproc', firmware_bridge.inproc_bus, or
+    # python-can's 'virtual'), on a kernel vcan ('socketcan'), behind its process's SLCAN
+    # adapters, or as a serial board.
+    wanted = ("slcan",) if plant.process else ("inproc", "virtual", "socketcan")
     for bus in buses:
         if plant.simulated and bus.interface not in (*wanted, SERIAL_BOARD):
             where = ("in its own process sits behind an 'slcan' adapter" if plant.process
-                     else "runs on the 'virtual' interface (or 'socketcan' on a vcan)")
+                     else "runs on the 'inproc' or 'virtual' interface (or 'socketcan' on a vcan)")
             raise root.error(f"{bus.key}.interface", f"a simulated plant {where}, got {bus.interface!r}")
     if plant.process and loop.clock != "realtime":
         raise root.error("loop.clock", "a plant process runs in real time: use clock = \"realtime\"")
@@ -325,7 +330,8 @@ def _loop(t: Table) -> LoopConfig:
     cfg = LoopConfig(t.number("rate_hz", 1000.0, min=0.0, max=20000.0, strict_min=True),
                      t.number("duration_s", 10.0, min=0.0, strict_min=True),
                      t.string("clock", "lockstep", choices=CLOCKS),
-                     t.integer("realtime_priority", 0, min=0, max=99))
+                     t.integer("realtime_priority", 0, min=0, max=99), t.integer("cpu", None, min=0),
+                     t.boolean("mlockall", False), t.number("floor_s", 0.5, min=0.0, max=10.0))
     if cfg.ticks < 1:
         raise t.error("duration_s", f"shorter than one period at {cfg.rate_hz:g} Hz")
     t.done()
@@ -631,6 +637,7 @@ def _fault(t: Table, joint_names: list[str], plant: PlantConfig) -> Fault:
 
 def _log(t: Table, source: Path) -> LogConfig:
     path = t.string("path", None)
-    cfg = LogConfig(Path(path) if path else None, t.number("flush_interval_s", 0.5, min=0.01, max=1.0))
+    cfg = LogConfig(Path(path) if path else None, t.number("flush_interval_s", 0.5, min=0.01, max=1.0),
+                    t.string("writer", "process", choices=("process", "inline")))
     t.done()
     return cfg

@@ -18,16 +18,13 @@ plus t_s. The resolved config is the metadata record ``hil.config``. Every
 (:mod:`hil.columns`), which analysis reads 10-100x faster than the messages.
 
 The file is flushed (and fsynced) every ``flush_interval_s`` of wall time, so a
-killed process loses at most that much. With ``threaded=True`` (realtime runs)
-encoding and writing happen on a writer thread and :meth:`McapLog.tick` only
-enqueues; if the writer falls behind by more than ``max_backlog`` ticks, ticks
-are dropped, counted, and reported as an event and in :attr:`dropped_ticks`.
+killed process loses at most that much. :class:`McapLog` writes in the caller's
+thread; a run normally writes through :class:`hil.log_writer.RingLog`, which
+feeds the same class in a writer process of its own.
 """
 from __future__ import annotations
 
-import collections
 import os
-import threading
 import time
 from pathlib import Path
 
@@ -98,18 +95,20 @@ def encode(payload: dict) -> bytes:
 
 
 class McapLog:
+    """Writes the log in the caller's thread. ``start_ns`` (Unix epoch ns of t = 0)
+    defaults to now. Raises OSError naming the file if it cannot be written."""
+
     def __init__(self, path: Path, config: dict, joint_names: list[str], controller_internals: tuple[str, ...],
-                 flush_interval_s: float = 0.5, threaded: bool = False, max_backlog: int = 20000,
-                 reference_space: str = "joint"):
-        self.path = path
+                 flush_interval_s: float = 0.5, reference_space: str = "joint", start_ns: int | None = None):
+        self.path = Path(path)
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(path, "wb")
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "wb")
         except OSError as e:
-            raise OSError(f"cannot write the log {path}: {e.strerror or e}") from None
+            raise OSError(f"cannot write the log {self.path}: {e.strerror or e}") from None
         self._w = Writer(self._file, compression=CompressionType.ZSTD)
         self._w.start(profile="", library="hil")
-        self.start_ns = time.time_ns()
+        self.start_ns = time.time_ns() if start_ns is None else start_ns
         self.flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
         self.internals = controller_internals
@@ -123,66 +122,39 @@ class McapLog:
                                             "joints": ",".join(joint_names)})
         self.ticks_written = 0
         self._columns = ColumnBuffer()
-        self.dropped_ticks = 0
-        self.writer_error: Exception | None = None
+        self.dropped_ticks = 0  # never: this writer blocks the caller instead
         self.events: list[tuple[float, str, str]] = []
-        self._threaded = threaded
-        self._max_backlog = max_backlog
-        self._queue: collections.deque = collections.deque()
-        self._lock = threading.Lock()  # the writer is touched by the writer thread and close()
-        self._closing = threading.Event()
-        self._thread = None
-        if threaded:
-            self._thread = threading.Thread(target=self._drain_forever, name="mcap-writer", daemon=True)
-            self._thread.start()
 
-    # -- producers (the loop; events may come from other threads) ---------
     def tick(self, t_s: float, k: int, state, ref, requested, cmd, internals: dict, timing: dict) -> None:
-        item = ("tick", t_s, k, state, ref, requested, cmd, internals, timing)
-        if not self._threaded:
-            self._write(item)
-        elif len(self._queue) < self._max_backlog:
-            self._queue.append(item)
-        else:
-            self.dropped_ticks += 1
+        for topic, payload in tick_payloads(t_s, k, state, ref, requested, cmd, internals, timing,
+                                            self.internals, self._ref_keys):
+            self._add(topic, t_s, payload)
+            self._columns.add(topic, payload)
+        self._columns.end_tick()
+        if self._columns.ticks >= BLOCK_TICKS:
+            self._write_block(t_s)
+        self.ticks_written += 1
+        self._maybe_flush()
 
     def event(self, t_s: float, kind: str, message: str) -> None:
-        """Events are never dropped."""
         self.events.append((t_s, kind, message))
-        item = ("event", t_s, kind, message)
-        if self._threaded:
-            self._queue.append(item)
-        else:
-            self._write(item)
+        self._add("/events", t_s, event_payload(t_s, kind, message))
+        self._maybe_flush()
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         """A metadata record (written before the first tick)."""
-        with self._lock:
-            self._w.add_metadata(name, data)
+        self._w.add_metadata(name, data)
 
-    # -- the writer --------------------------------------------------------
     def _add(self, topic: str, t_s: float, payload: dict) -> None:
         t_ns = self.start_ns + int(round(t_s * 1e9))
         self._w.add_message(self._ch[topic], log_time=t_ns, publish_time=t_ns, data=encode(payload))
 
-    def _write(self, item) -> None:
-        with self._lock:
-            if item[0] == "event":
-                _, t_s, kind, message = item
-                self._add("/events", t_s, event_payload(t_s, kind, message))
-            else:
-                _, t_s, k, state, ref, requested, cmd, internals, timing = item
-                for topic, payload in tick_payloads(t_s, k, state, ref, requested, cmd, internals, timing,
-                                                    self.internals, self._ref_keys):
-                    self._add(topic, t_s, payload)
-                    self._columns.add(topic, payload)
-                self._columns.end_tick()
-                if self._columns.ticks >= BLOCK_TICKS:
-                    self._write_block(t_s)
-                self.ticks_written += 1
-            now = time.monotonic()
-            if now - self._last_flush >= self.flush_interval_s:
-                self._flush(now)
+    def _maybe_flush(self) -> None:
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_interval_s:
+            self._w.flush()
+            os.fsync(self._file.fileno())
+            self._last_flush = now
 
     def _write_block(self, t_s: float) -> None:
         data = self._columns.take()
@@ -190,36 +162,10 @@ class McapLog:
             t_ns = self.start_ns + int(round(t_s * 1e9))
             self._w.add_attachment(t_ns, t_ns, f"{COLUMNS_NAME}/{self.ticks_written:012d}", COLUMNS_MEDIA_TYPE, data)
 
-    def _flush(self, now: float) -> None:
-        self._w.flush()
-        os.fsync(self._file.fileno())
-        self._last_flush = now
-
-    def _drain_forever(self) -> None:
-        try:
-            while True:
-                while self._queue:
-                    self._write(self._queue.popleft())
-                if self._closing.is_set() and not self._queue:
-                    return
-                time.sleep(0.002)
-        except Exception as e:  # the disk failed: count what is lost, report it at close
-            self.writer_error = e
-            self.dropped_ticks += sum(1 for item in self._queue if item[0] == "tick")
-            self._queue.clear()
-
     def close(self) -> None:
-        """Write everything queued, finish the file (summary and index) and close it."""
-        if self._thread is not None:
-            self._closing.set()
-            self._thread.join()
-        if self.writer_error is not None:
-            self._file.close()
-            raise OSError(f"writing {self.path} failed: {self.writer_error}") from self.writer_error
-        if self.dropped_ticks:
-            self._write(("event", self.events[-1][0] if self.events else 0.0, "log_overflow",
-                         f"{self.dropped_ticks} ticks dropped: the disk did not keep up"))
-        with self._lock:
+        """Finish the file (the last columnar block, summary and index) and close it."""
+        try:
             self._write_block(self.events[-1][0] if self.events else 0.0)
             self._w.finish()
+        finally:
             self._file.close()

@@ -23,10 +23,11 @@ import orjson
 from firmware_bridge.joint_bus import JointBus
 from firmware_bridge.transport import open_can_bus
 from hil.arm import ArmIO
-from hil.clock import LockstepClock, RealtimeClock
+from hil.clock import LockstepClock, RealtimeClock, measure_floor
 from firmware_bridge.serial_board import SerialBoardLink
 from hil.config import SERIAL_BOARD, Config, ConfigError
 from hil.log import McapLog
+from hil.log_writer import RingLog
 from hil.loop import LoopResult, run_loop
 from hil.safety import SafetyLayer, SafetyLimits
 from sim_plant.drivers import SIM_DRIVERS
@@ -107,16 +108,14 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
             plant_hook(plant)
         arm = ArmIO(links, joint_slots(cfg), cfg.joint_names,
                     {i: j.stop_damping_nm_s_rad for i, j in enumerate(cfg.joints) if j.stop == "damping"})
-        clock = LockstepClock(period, plant.step_to) if lockstep else RealtimeClock(period)
+        # An in-process plant is served from the loop's thread in both clocks (see RealtimeClock).
+        clock = LockstepClock(period, plant.step_to) if lockstep else \
+            RealtimeClock(period, advance=plant.step_to if plant is not None else None)
         controller = cfg.build_controller()
         slow = [f for f in cfg.faults if f.kind == "slow_controller"]
         if slow:
             controller = SlowController(controller, slow, period)
-        log = McapLog(log_path, cfg.resolved, cfg.joint_names, controller.internals,
-                      cfg.log.flush_interval_s, threaded=not lockstep, reference_space=cfg.trajectory.space)
-        stack.callback(log.close)
-        if live_port is not None:
-            log = _live(stack, log, cfg, controller, live_port)
+        log = _open_log(stack, cfg, log_path, controller, lockstep, live_port)
         inbox = collections.deque()  # world events (a grasp) for the controller
 
         def world_event(t: float, kind: str, message: str) -> None:
@@ -128,15 +127,17 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         stop = threading.Event()
         if plant is not None:
             plant.on_event = world_event
-            if not lockstep:
-                _start_thread(stack, stop, plant.serve_realtime, stop)
         elif plant_process is not None:
             _start_thread(stack, stop, _forward_events, plant_process, world_event, stop)
         stack.callback(clock.settle, 0.02)  # let the drivers take the stop frames
         result = LoopResult() if result is None else result
         stack.callback(_stop, arm, clock, log, cfg, result)
         if not lockstep:
-            stack.enter_context(_realtime_process(cfg.loop.realtime_priority))
+            stack.enter_context(_realtime_process(cfg.loop, log))
+            if cfg.loop.floor_s > 0:  # this machine's own jitter, under the same settings, just before the run
+                floor = measure_floor(cfg.loop.floor_s, period)
+                log.metadata("hil.timing_floor", {"duration_s": repr(cfg.loop.floor_s),
+                                                  **{k: repr(float(v)) for k, v in floor.items()}})
         wall0 = time.perf_counter()
         try:
             stack.enter_context(_stop_on_sigterm())  # from here on SIGTERM stops like Ctrl-C
@@ -334,12 +335,25 @@ class SlowController:
         return self.inner.update(state, ref)
 
 
-def _live(stack: contextlib.ExitStack, log: McapLog, cfg: Config, controller, port: int):
-    """The log, teed to a live Foxglove view; the view closes before the log (after the stop)."""
+def _open_log(stack: contextlib.ExitStack, cfg: Config, path: Path, controller, lockstep: bool,
+              live_port: int | None):
+    """The run's log, closed when the run unwinds (after the stop actions are logged).
+    ``[log] writer = "process"``: a writer process, which also serves the live view;
+    "inline": the loop's thread writes (the live view in a thread of its own)."""
+    args = (path, cfg.resolved, cfg.joint_names, controller.internals, cfg.log.flush_interval_s)
+    if cfg.log.writer == "process":
+        log = RingLog(*args, blocking=lockstep, reference_space=cfg.trajectory.space,
+                      live=None if live_port is None else {"port": live_port})
+        stack.callback(log.close)
+        return log
+    log = McapLog(*args, reference_space=cfg.trajectory.space)
+    stack.callback(log.close)
+    if live_port is None:
+        return log
     from hil.live import LiveTee, LiveView, LiveViewError
 
     try:
-        live = LiveView(cfg.joint_names, controller.internals, cfg.trajectory.space, port=port,
+        live = LiveView(cfg.joint_names, controller.internals, cfg.trajectory.space, port=live_port,
                         start_ns=log.start_ns)
     except LiveViewError as e:
         raise RunError(str(e)) from None
@@ -397,29 +411,57 @@ def build_plant(cfg: Config, plant_buses: list) -> PlantServer:
 
 
 @contextlib.contextmanager
-def _realtime_process(priority: int):
-    """Settings for a realtime run, restored afterwards.
+def _realtime_process(loop, log):
+    """The loop process's settings for a realtime run, restored afterwards; each one
+    the OS refuses stops the run before it starts, with a one-line reason.
 
-    A thread holding the GIL would otherwise delay the loop's wake-up by up to
-    5 ms, and a full garbage collection stalls it for milliseconds: per-tick
-    objects are freed by reference counting, so the cyclic collector is paused.
+    ``[loop] cpu``: the loop's process runs on that CPU alone, the log writer on the
+    others. ``realtime_priority``: SCHED_FIFO. ``mlockall``: no page faults in the
+    loop. Always: a thread holding the GIL would otherwise delay the loop's wake-up
+    by up to 5 ms (the switch interval is cut), and a full garbage collection
+    stalls it for milliseconds: per-tick objects are freed by reference counting,
+    so the cyclic collector is paused.
     """
-    old_switch, old_policy = sys.getswitchinterval(), None
-    if priority:
-        old_policy = (os.sched_getscheduler(0), os.sched_getparam(0))
-        _set_fifo_priority(priority)
-    sys.setswitchinterval(5e-5)
-    gc.collect()
-    gc.freeze()
-    gc.disable()
-    try:
+    with contextlib.ExitStack() as undo:  # each setting is undone, even if a later one is refused
+        if loop.cpu is not None:
+            cpus = os.sched_getaffinity(0)
+            if loop.cpu not in cpus:
+                raise RunError(f"loop.cpu: CPU {loop.cpu} is not available to this process "
+                               f"(available: {', '.join(map(str, sorted(cpus)))})")
+            os.sched_setaffinity(0, {loop.cpu})
+            undo.callback(os.sched_setaffinity, 0, cpus)
+            if isinstance(log, RingLog) and len(cpus) > 1:
+                log.set_affinity(cpus - {loop.cpu})
+        if loop.realtime_priority:
+            undo.callback(os.sched_setscheduler, 0, os.sched_getscheduler(0), os.sched_getparam(0))
+            _set_fifo_priority(loop.realtime_priority)
+        if loop.mlockall:
+            _mlockall()
+            undo.callback(_libc().munlockall)
+        undo.callback(sys.setswitchinterval, sys.getswitchinterval())
+        sys.setswitchinterval(5e-5)
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        undo.callback(gc.unfreeze)
+        undo.callback(gc.enable)
         yield
-    finally:
-        gc.enable()
-        gc.unfreeze()
-        sys.setswitchinterval(old_switch)
-        if old_policy is not None:
-            os.sched_setscheduler(0, old_policy[0], old_policy[1])
+
+
+def _libc():
+    import ctypes
+
+    return ctypes.CDLL(None, use_errno=True)
+
+
+def _mlockall() -> None:
+    import ctypes
+
+    MCL_CURRENT, MCL_FUTURE = 1, 2
+    if _libc().mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+        err = ctypes.get_errno()
+        raise RunError(f"loop.mlockall: cannot lock the loop's memory: {os.strerror(err)} "
+                       f"(needs root, CAP_IPC_LOCK or a memlock limit: ulimit -l)")
 
 
 def _set_fifo_priority(priority: int) -> None:

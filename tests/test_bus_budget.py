@@ -28,7 +28,7 @@ def test_seven_mit_joints_at_1khz_on_one_classical_bus_are_refused(tmp_path):
     with pytest.raises(ConfigError) as err:
         load_config(_seven_joints(tmp_path, 1000.0))
     text = str(err.value)
-    assert ("bus: can0 (virtual:hil0): 7 joints at 1000 Hz need 1.89 Mbit/s worst case, 189% of 1 Mbit/s (limit 80%): "
+    assert ("bus: can0 (inproc:hil0): 7 joints at 1000 Hz need 1.89 Mbit/s worst case, 189% of 1 Mbit/s (limit 80%): "
             "lower loop.rate_hz to 423 Hz or less, or put at most 2 joints on this bus and the others on more [[buses]]") in text
     # at 400 Hz the bus budget passes, and the next check (the model's joint count) speaks
     with pytest.raises(ConfigError, match="model 'two_link' has 2 joints but 7"):

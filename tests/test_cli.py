@@ -181,7 +181,9 @@ def test_export_csv_has_a_row_per_tick_and_a_column_per_signal(tmp_path):
     assert float(rows[-1]["t_s"]) == pytest.approx(0.199)
 
 
-def test_sigkill_leaves_a_log_readable_to_about_a_second_before(tmp_path):
+def test_sigkill_of_the_loop_leaves_a_whole_log_to_the_last_tick(tmp_path):
+    """The writer process outlives a killed loop: it writes what the ring holds and
+    finishes the file (summary and index), so nothing the loop copied is lost."""
     import signal
     import time
     from mcap.reader import make_reader
@@ -194,16 +196,70 @@ def test_sigkill_leaves_a_log_readable_to_about_a_second_before(tmp_path):
     p.send_signal(signal.SIGKILL)
     killed_at = time.time()
     p.wait(10)
-    with open(out, "rb") as f:
-        with pytest.raises(Exception):
-            make_reader(f).get_summary().statistics  # no summary: the writer never finished
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:  # the orphaned writer finishes on its own
+        try:
+            with open(out, "rb") as f:
+                make_reader(f).get_summary().statistics
+            break
+        except Exception:
+            time.sleep(0.1)
     r = _hil("analyze", str(out), "--json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "was not closed" in r.stderr
+    assert "was not closed" not in r.stderr
     m = json.loads(r.stdout)
-    assert m["recovered"] and m["ticks"] > 500
-    # the last tick read is at most about a second older than the kill (flushes every 0.5 s)
+    assert not m["recovered"] and m["ticks"] > 500
     with open(out, "rb") as f:
         first = next(rec for rec in StreamReader(f).records if type(rec).__name__ == "Message")
     last_tick_epoch = first.log_time / 1e9 + m["duration_s"]
-    assert killed_at - last_tick_epoch < 1.2
+    assert killed_at - last_tick_epoch < 1.0  # a loaded machine may run the loop late; nothing is lost
+
+
+def _realtime_log(path, floor: dict | None, ticks: int = 1000, overruns: int = 20, lateness_us: float = 100.0):
+    """A 2-joint realtime log written directly, every tick ``lateness_us`` late and the first
+    ``overruns`` ticks overrun, with (or without) a ``hil.timing_floor`` record."""
+    from hil.config import load_config
+    from hil.log import McapLog
+    from hil.runner import with_overrides
+    from hil.safety import SafeCommand
+    from hil.signals import JointState, Reference
+    cfg = with_overrides(load_config(CONFIGS / "two_link_pd.toml"), "realtime")
+    log = McapLog(path, cfg.resolved, cfg.joint_names, ("tau_g",))
+    if floor is not None:
+        log.metadata("hil.timing_floor", {k: repr(float(v)) for k, v in floor.items()})
+    z = np.zeros(2)
+    for k in range(ticks):
+        log.tick(k * 1e-3, k, JointState(z, z, z, np.zeros(2, dtype=np.int64)), Reference(z, z, z), z,
+                 SafeCommand(z, np.zeros(2, bool), False), {"tau_g": z},
+                 {"scheduled_s": k * 1e-3, "start_s": k * 1e-3, "lateness_us": lateness_us, "read_us": 1.0,
+                  "control_us": 1.0, "write_us": 1.0, "compute_us": 3.0, "log_us": 1.0, "overrun": k < overruns})
+    log.close()
+    return path
+
+
+def test_analyze_compares_the_run_with_the_machine_floor(tmp_path):
+    floor = {"ticks": 2000, "period_s": 0.001, "p50_us": 1.5, "p99_us": 50.0, "max_us": 900.0, "overrun_pct": 0.5,
+             "duration_s": 2.0}
+    path = _realtime_log(tmp_path / "f.mcap", floor)
+    m = analyze(path)
+    assert m["timing"]["floor"] == {k: float(v) for k, v in floor.items()}
+    r = _hil("analyze", str(path), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    at = next(i for i, line in enumerate(lines) if line.startswith("timing [us]"))
+    assert lines[at + 1] == ("machine floor [us]  lateness p50 1.5  p99 50.0  max 900.0  overruns 0.50%  "
+                             "(this run: overruns 2.00% = 4.0x the floor, p99 2.0x)")
+    j = json.loads(_hil("analyze", str(path), "--json", cwd=tmp_path).stdout)
+    assert j["timing"]["floor"]["p99_us"] == 50.0 and j["timing"]["floor"]["duration_s"] == 2.0
+    # a floor without overruns: the run's share is given without a ratio
+    quiet = _realtime_log(tmp_path / "q.mcap", floor | {"overrun_pct": 0.0}, overruns=0)
+    line = next(x for x in _hil("analyze", str(quiet), cwd=tmp_path).stdout.splitlines() if x.startswith("machine"))
+    assert line.endswith("(this run: overruns 0.00%, none at the floor, p99 2.0x)")
+
+
+def test_no_floor_line_without_the_record(tmp_path):
+    path = _realtime_log(tmp_path / "n.mcap", None)
+    assert analyze(path)["timing"]["floor"] is None
+    r = _hil("analyze", str(path), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "machine floor" not in r.stdout and "timing [us]" in r.stdout

@@ -26,7 +26,7 @@ MAIN = CONFIGS / "two_link_pd.toml"
     ("joints.0.torque_limit=100", "joints[0].torque_limit: 100 N·m exceeds the motor's t_max of 25 N·m"),
     ("joints.1.can_id=1", "joints[1].can_id: duplicate CAN ID 0x1 (joint 'shoulder' has it)"),
     ("joints.1.name='shoulder'", "joints[1].name: duplicate joint name 'shoulder'"),
-    ("bus.interface='pcan'", "bus.interface: a simulated plant runs on the 'virtual' interface"),
+    ("bus.interface='pcan'", "bus.interface: a simulated plant runs on the 'inproc' or 'virtual' interface"),
     ("trajectory.frequency_hz=[1, true]", "trajectory.frequency_hz: expected a number or an array of 2 numbers, got a boolean"),
     ("log.flush_interval_s=5", "log.flush_interval_s: must be <= 1, got 5"),
     ("loop.rate_hz=nan", "loop.rate_hz: must be a finite number, got nan"),

@@ -1,0 +1,69 @@
+"""``slcan_buffered``: python-can's ``slcan`` interface with a reader that takes every
+waiting byte per read.
+
+python-can's :class:`~can.interfaces.slcan.slcanBus` reads its serial port one byte
+per ``read(1)`` (a ``select`` and a ``read`` system call each): about 27 calls for a
+standard 8-byte frame. This subclass reads ``in_waiting`` bytes (at least one) per
+call, splits the CR/BEL-terminated lines, keeps a partial line for the next read and
+queues the other complete lines; everything else (opening, bitrates, parsing,
+sending, the port's and ``recv``'s timeouts) is python-can's. Registered with
+python-can as the ``slcan_buffered`` interface (``pyproject.toml``);
+:func:`firmware_bridge.transport.open_can_bus` opens it for ``interface = "slcan"``.
+"""
+from __future__ import annotations
+
+import re
+from collections import deque
+from typing import Any
+
+import serial
+from can.exceptions import error_check
+from can.interfaces.slcan import slcanBus
+
+# Split after every terminator: [line, line, ..., partial] (the partial may be empty).
+_AFTER_TERMINATOR = re.compile(rb"(?<=[\r\a])")
+
+
+class SlcanBufferedBus(slcanBus):
+    """:class:`can.interfaces.slcan.slcanBus` reading all waiting bytes per system call.
+
+    ``recv(timeout)`` keeps python-can's semantics (``0``: do not wait; the port's
+    own ``timeout``, python-can's default 1 ms, bounds each read). One difference:
+    an answer line (CR, BEL, ``z``) that python-can would return as "no frame" is
+    skipped when more lines have already been read, so ``recv(0)`` returns the frame
+    behind it instead of ``None``; nothing is waited for to do so.
+    """
+
+    def __init__(self, channel: str, *args: Any, **kwargs: Any) -> None:
+        self._lines: deque[str] = deque()  # complete lines read but not yet returned
+        super().__init__(channel, *args, **kwargs)
+
+    def _read(self, timeout: float | None) -> str | None:
+        lines = self._lines
+        if lines:
+            return lines.popleft()
+        port = self.serialPortOrig
+        deadline = serial.Timeout(timeout)
+        with error_check("Could not read from serial device"):
+            while True:
+                chunk = port.read(max(1, port.in_waiting))
+                if chunk:
+                    buffer = self._buffer
+                    buffer += chunk
+                    if b"\r" in chunk or b"\a" in chunk:
+                        *complete, rest = _AFTER_TERMINATOR.split(buffer)
+                        del buffer[:len(buffer) - len(rest)]
+                        lines.extend(line.decode("latin-1") for line in complete)
+                        return lines.popleft()
+                if deadline.expired():
+                    return None
+
+    def _recv_internal(self, timeout: float | None):
+        msg, filtered = super()._recv_internal(timeout)
+        while msg is None and self._lines:  # an answer line, with more already read behind it
+            msg, filtered = super()._recv_internal(0.0)
+        return msg, filtered
+
+    def flush(self) -> None:
+        self._lines.clear()
+        super().flush()

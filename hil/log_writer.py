@@ -1,0 +1,449 @@
+"""The log writer process: MCAP encoding, the columnar blocks and the live view,
+out of the loop's process, so the loop's thread owns its interpreter alone.
+
+The loop copies each tick into a slot of a preallocated shared-memory ring: one
+``np.concatenate`` of the tick's arrays into the slot and one ``struct.pack_into``
+of its scalars. A forked writer process decodes the slots and writes them
+through the same :class:`hil.log.McapLog` an in-process run uses, in the order
+they were logged, so the file holds the same bytes (test_log_writer checks it).
+
+Records are ticks, events and metadata; a record longer than a slot spans
+consecutive slots. Two semaphores carry the hand-over (free slots, filled
+records); they are also the memory barriers between the processes.
+
+What is never lost, and what is reported:
+
+* A full ring (the writer or the disk not keeping up): in realtime the tick is
+  dropped, counted in :attr:`RingLog.dropped_ticks` and reported as a
+  ``log_overflow`` event once there is room again, and at the end; in lockstep
+  the loop waits (simulated time does not mind). Events are never dropped: they
+  wait in the loop's process until there is room.
+* The writer dies (killed, or the disk failed: it reports why before exiting):
+  the next :meth:`RingLog.tick` raises :class:`LogWriterError`, so the run stops
+  safely within a tick; the file holds what the writer had flushed, as a
+  killed in-process run's would.
+* The loop's process dies: the writer sees its parent gone, writes what is in
+  the ring and finishes the file (summary and index), so the log is whole up to
+  the last tick the loop copied.
+"""
+from __future__ import annotations
+
+import mmap
+import multiprocessing as mp
+import os
+import select
+import signal
+import struct
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import orjson
+
+from hil.log import McapLog
+
+SLOT_BYTES = 1024
+_HEAD = struct.Struct("<II")  # record kind, record length [bytes] (first slot of a record only)
+_TICK, _EVENT, _METADATA, _LAYOUT, _CLOSE = 1, 2, 3, 4, 5
+_STATE = ("q", "qd", "tau_meas", "age_ticks", "force_n")
+_REF = ("q_d", "qd_d", "qdd_d")
+_CMD = ("tau_nm", "clamped")
+
+
+class LogWriterError(OSError):
+    """The log writer process failed or died; ``str()`` says why and names the file."""
+
+
+@dataclass(frozen=True)
+class TickLayout:
+    """Where each value of a tick sits in a record: a float64 vector of the arrays (in
+    ``arrays`` order, each with its dtype and shape) followed by the scalars."""
+
+    arrays: tuple[tuple[str, str, tuple[int, ...]], ...]  # (path, numpy dtype, shape)
+    scalars: tuple[tuple[str, str], ...]  # (path, "f" | "i" | "b")
+    internal_arrays: tuple[str, ...]
+    internal_scalars: tuple[str, ...]
+    timing: tuple[str, ...]
+
+    @property
+    def n_array_values(self) -> int:
+        return sum(int(np.prod(shape)) for _, _, shape in self.arrays)
+
+    @classmethod
+    def of(cls, state, ref, requested, cmd, internals: dict, timing: dict, names: tuple[str, ...]) -> TickLayout:
+        def arr(path, x):
+            x = np.asarray(x)
+            if x.dtype.kind not in "fiub":
+                raise TypeError(f"{path}: cannot log values of type {x.dtype}")
+            return path, x.dtype.str, x.shape
+
+        arrays = [arr(f"state.{n}", getattr(state, n)) for n in _STATE]
+        arrays += [arr(f"ref.{n}", getattr(ref, n)) for n in _REF]
+        arrays.append(arr("requested", requested))
+        arrays += [arr(f"cmd.{n}", getattr(cmd, n)) for n in _CMD]
+        in_arrays = tuple(n for n in names if isinstance(internals[n], np.ndarray) and internals[n].ndim > 0)
+        in_scalars = tuple(n for n in names if n not in in_arrays)
+        arrays += [arr(f"internals.{n}", internals[n]) for n in in_arrays]
+        scalars = [("t_s", "f"), ("k", "i")] + [(f"internals.{n}", _kind(f"internals.{n}", internals[n]))
+                                                for n in in_scalars]
+        scalars += [(f"timing.{key}", _kind(f"timing.{key}", v)) for key, v in timing.items()]
+        return cls(tuple(arrays), tuple(scalars), in_arrays, in_scalars, tuple(timing))
+
+    def record_bytes(self) -> int:
+        return 8 * (self.n_array_values + len(self.scalars))
+
+
+def _kind(path: str, x) -> str:
+    if isinstance(x, (bool, np.bool_)):
+        return "b"
+    if isinstance(x, (int, np.integer)):
+        return "i"
+    if isinstance(x, (float, np.floating)):
+        return "f"
+    raise TypeError(f"{path}: cannot log a value of type {type(x).__name__}")
+
+
+class RingLog:
+    """The loop's end of the log: the API of :class:`hil.log.McapLog`, with the writing
+    done by a forked writer process (started here, before any other thread exists).
+
+    ``blocking``: wait for room when the ring is full (lockstep) instead of dropping
+    the tick (realtime). ``ring_slots`` slots of :data:`SLOT_BYTES`. Raises
+    :class:`LogWriterError` if the writer cannot open the log (or the live view).
+    """
+
+    def __init__(self, path: Path, config: dict, joint_names: list[str], controller_internals: tuple[str, ...],
+                 flush_interval_s: float = 0.5, blocking: bool = False, ring_slots: int = 16384,
+                 reference_space: str = "joint", live: dict | None = None, start_ns: int | None = None):
+        self.path = Path(path)
+        self.internals = controller_internals
+        self.blocking = blocking
+        self.dropped_ticks = 0
+        self.events: list[tuple[float, str, str]] = []
+        self._n = ring_slots
+        self._mm = mmap.mmap(-1, ring_slots * SLOT_BYTES)  # anonymous and shared: inherited by the fork
+        ctx = mp.get_context("fork")
+        self._free, self._filled = ctx.Semaphore(ring_slots), ctx.Semaphore(0)
+        self._head = 0  # next slot to write
+        self._pending: list[bytes] = []  # events waiting for room in the ring (realtime)
+        self._overflowing = False
+        self._layout: TickLayout | None = None
+        self._views_of: dict[int, list[np.ndarray]] = {}
+        self._closed = False
+        self._dead: str | None = None
+        self._lock = threading.Lock()  # one producer at a time: events may come from another thread
+        self._conn, child = ctx.Pipe(duplex=False)
+        self.start_ns = time.time_ns() if start_ns is None else start_ns
+        args = (self._mm, ring_slots, self._free, self._filled, child, os.getpid(),
+                dict(path=self.path, config=config, joint_names=joint_names, controller_internals=controller_internals,
+                     flush_interval_s=flush_interval_s, reference_space=reference_space, start_ns=self.start_ns),
+                live)
+        # Ctrl-C reaches the whole process group: the writer ignores it (and SIGTERM) and
+        # finishes when the loop closes the log. Blocked across the fork so no signal lands in between.
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            self.process = ctx.Process(target=_writer_main, args=args, name="hil-log-writer", daemon=True)
+            self.process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        child.close()
+        self._poll = select.poll()
+        self._poll.register(self.process.sentinel, select.POLLIN)
+        reply = self._conn.recv() if self._conn.poll(30.0) else ("error", "the log writer did not start in 30 s")
+        if reply[0] != "ready":
+            self.process.join(5.0)
+            raise LogWriterError(reply[1])
+
+    # -- the loop's side ---------------------------------------------------
+    def tick(self, t_s: float, k: int, state, ref, requested, cmd, internals: dict, timing: dict) -> None:
+        """Copy one tick into the ring. Raises :class:`LogWriterError` if the writer is gone."""
+        with self._lock:
+            self._tick(t_s, k, state, ref, requested, cmd, internals, timing)
+
+    def _tick(self, t_s, k, state, ref, requested, cmd, internals, timing) -> None:
+        if self._poll.poll(0):
+            self._died()
+        if self._layout is None:
+            self._start(state, ref, requested, cmd, internals, timing)
+        if self._pending and not self._flush_pending():
+            self._drop()
+            return
+        lay = self._layout
+        if self._slots_for(lay.record_bytes()) != 1:
+            self._put(_TICK, self._pack(t_s, k, state, ref, requested, cmd, internals, timing), tick=True)
+            return
+        if not self._take(1):
+            self._drop()
+            return
+        slot = self._head
+        try:
+            np.concatenate((state.q, state.qd, state.tau_meas, state.age_ticks, state.force_n, ref.q_d, ref.qd_d,
+                            ref.qdd_d, requested, cmd.tau_nm, cmd.clamped,
+                            *[internals[n] for n in lay.internal_arrays]), out=self._views[slot], casting="unsafe")
+            self._scalar.pack_into(self._mm, self._scalar_offset[slot], t_s, k,
+                                   *[internals[n] for n in lay.internal_scalars], *timing.values())
+        except (ValueError, TypeError, struct.error):  # a signal changed shape: a new layout, then this tick
+            self._free.release()
+            self._start(state, ref, requested, cmd, internals, timing)
+            self._put(_TICK, self._pack(t_s, k, state, ref, requested, cmd, internals, timing), tick=True)
+            return
+        _HEAD.pack_into(self._mm, slot * SLOT_BYTES, _TICK, self._tick_bytes)
+        self._head = (slot + 1) % self._n
+        self._filled.release()
+        self._overflowing = False
+
+    def event(self, t_s: float, kind: str, message: str) -> None:
+        """Never dropped: waits in this process while the ring is full."""
+        with self._lock:
+            self._event(t_s, kind, message)
+
+    def _event(self, t_s: float, kind: str, message: str) -> None:
+        self.events.append((t_s, kind, message))
+        if self._dead is not None or self._closed:
+            return  # kept in :attr:`events`; the writer is gone (the run is stopping on it)
+        data = orjson.dumps([t_s, kind, message])
+        if self._pending or not self._put(_EVENT, data, wait=self.blocking):
+            self._pending.append(data)
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        """A metadata record (before the first tick)."""
+        with self._lock:
+            self._put(_METADATA, orjson.dumps([name, data]), wait=True)
+
+    def set_affinity(self, cpus: set[int]) -> None:
+        """Run the writer on ``cpus`` (those the loop does not use)."""
+        os.sched_setaffinity(self.process.pid, cpus)
+
+    def close(self) -> None:
+        """Send what is pending, let the writer finish the file, and wait for it.
+        Raises :class:`LogWriterError` if it failed or died."""
+        with self._lock:
+            self._close()
+
+    def _close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._dead is None:
+                self._flush_pending(wait=True)
+                if self.dropped_ticks:
+                    t = self.events[-1][0] if self.events else 0.0
+                    self.events.append((t, "log_overflow", f"{self.dropped_ticks} ticks dropped in all: "
+                                                            f"the log writer did not keep up"))
+                    self._put(_EVENT, orjson.dumps(list(self.events[-1])), wait=True)
+                self._put(_CLOSE, b"", wait=True)
+                self.process.join(120.0)
+                if self.process.is_alive():
+                    self.process.kill()
+                    self.process.join(5.0)
+                    self._dead = f"the log writer did not finish {self.path} within 120 s; killed"
+                elif self.process.exitcode != 0:
+                    self._died(raise_=False)
+        finally:
+            self._views_of, self._views = {}, None  # the slot views pin the mapping
+            try:
+                self._mm.close()
+            except BufferError:  # a caller still holds a view: the mapping goes with it
+                pass
+        if self._dead is not None:
+            raise LogWriterError(self._dead)
+
+    # -- internals -----------------------------------------------------------
+    def _start(self, state, ref, requested, cmd, internals, timing) -> None:
+        lay = self._layout = TickLayout.of(state, ref, requested, cmd, internals, timing, self.internals)
+        self._put(_LAYOUT, orjson.dumps([list(lay.arrays), list(lay.scalars), list(lay.internal_arrays),
+                                         list(lay.internal_scalars), list(lay.timing)]), wait=True)
+        n_arr = lay.n_array_values
+        self._tick_bytes = lay.record_bytes()
+        self._scalar = struct.Struct("<" + "".join("d" if c == "f" else "q" if c == "i" else "?7x"
+                                                   for _, c in lay.scalars))
+        if self._slots_for(self._tick_bytes) == 1:
+            if n_arr not in self._views_of:  # one view per slot of the arrays' part: the copy needs no slicing
+                self._views_of[n_arr] = [np.ndarray(n_arr, np.float64, self._mm, s * SLOT_BYTES + _HEAD.size)
+                                         for s in range(self._n)]
+            self._views = self._views_of[n_arr]
+            self._scalar_offset = [s * SLOT_BYTES + _HEAD.size + 8 * n_arr for s in range(self._n)]
+
+    def _pack(self, t_s, k, state, ref, requested, cmd, internals, timing) -> bytes:
+        """A tick as bytes (the slow path: ticks longer than a slot, a new layout)."""
+        lay = self._layout
+        vec = np.concatenate((state.q, state.qd, state.tau_meas, state.age_ticks, state.force_n, ref.q_d, ref.qd_d,
+                              ref.qdd_d, requested, cmd.tau_nm, cmd.clamped,
+                              *[internals[n] for n in lay.internal_arrays]), dtype=np.float64, casting="unsafe")
+        return vec.tobytes() + self._scalar.pack(t_s, k, *[internals[n] for n in lay.internal_scalars],
+                                                 *timing.values())
+
+    @staticmethod
+    def _slots_for(nbytes: int) -> int:
+        return -(-(_HEAD.size + nbytes) // SLOT_BYTES)
+
+    def _take(self, count: int, wait: bool = False) -> bool:
+        """Reserve ``count`` free slots (waiting while ``wait``, checking the writer lives)."""
+        taken = 0
+        while taken < count:
+            if self._free.acquire(False):
+                taken += 1
+                continue
+            if not (wait or self.blocking):
+                for _ in range(taken):
+                    self._free.release()
+                return False
+            if self._free.acquire(True, 0.05):
+                taken += 1
+            elif self._poll.poll(0):
+                self._died()
+        return True
+
+    def _put(self, kind: int, data: bytes, wait: bool = False, tick: bool = False) -> bool:
+        """One record of any length into the ring; False if there is no room (and not ``wait``)."""
+        if self._poll.poll(0):
+            self._died()
+        count = self._slots_for(len(data))
+        if count > self._n:
+            raise ValueError(f"a log record of {len(data)} bytes does not fit the ring ({self._n} slots)")
+        if not self._take(count, wait):
+            if tick:
+                self._drop()
+            return False
+        record = _HEAD.pack(kind, len(data)) + data
+        start = self._head * SLOT_BYTES
+        first = min(len(record), len(self._mm) - start)
+        self._mm[start:start + first] = record[:first]
+        if first < len(record):  # wraps round to the ring's start
+            self._mm[:len(record) - first] = record[first:]
+        self._head = (self._head + count) % self._n
+        self._filled.release()
+        return True
+
+    def _flush_pending(self, wait: bool = False) -> bool:
+        while self._pending:
+            if not self._put(_EVENT, self._pending[0], wait=wait):
+                return False
+            self._pending.pop(0)
+        return True
+
+    def _drop(self) -> None:
+        self.dropped_ticks += 1
+        if not self._overflowing:
+            self._overflowing = True
+            t = self.events[-1][0] if self.events else 0.0
+            self._event(t, "log_overflow", f"the log writer fell behind: ticks are being dropped "
+                                          f"({self.dropped_ticks} so far)")
+
+    def _died(self, raise_: bool = True) -> None:
+        self.process.join(1.0)
+        why = None
+        try:
+            if self._conn.poll(0.5):
+                why = self._conn.recv()[1]
+        except EOFError:  # it died without a word (killed)
+            pass
+        code = self.process.exitcode
+        if why is None:
+            how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit status {code}"
+            why = f"the log writer process died ({how}); {self.path} holds what it had flushed"
+        self._dead = why
+        if raise_:
+            raise LogWriterError(why)
+
+
+def _writer_main(mm, n_slots: int, free, filled, conn, parent_pid: int, log_args: dict, live: dict | None) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        log = McapLog(**log_args)
+        sink = log
+        view = None
+        if live is not None:
+            from hil.live import LiveTee, LiveView
+            view = LiveView(log_args["joint_names"], log_args["controller_internals"], log_args["reference_space"],
+                            start_ns=log.start_ns, **live)
+            sink = LiveTee(log, view)
+    except Exception as e:  # the file cannot be opened, the port is taken: say so, one line
+        conn.send(("error", str(e).splitlines()[0] if str(e) else type(e).__name__))
+        return
+    conn.send(("ready", None))
+    reader = _RingReader(mm, n_slots, free)
+    try:
+        while True:
+            if not filled.acquire(True, 0.1):
+                if os.getppid() != parent_pid:  # the loop's process died: write what it left, finish
+                    while filled.acquire(False):
+                        if not reader.dispatch(sink):
+                            break
+                    break
+                continue
+            if not reader.dispatch(sink):
+                break
+        if view is not None:
+            view.close()
+        log.close()
+    except BaseException as e:  # the disk failed: tell the loop, which stops within a tick
+        conn.send(("error", f"writing {log_args['path']} failed: {e}"))
+        os._exit(1)
+
+
+class _RingReader:
+    """The writer's end: decodes records in order and hands them to the log."""
+
+    def __init__(self, mm, n_slots: int, free):
+        self.mm, self.n, self.free = mm, n_slots, free
+        self.tail = 0
+        self.layout: TickLayout | None = None
+
+    def _read(self) -> tuple[int, bytes]:
+        start = self.tail * SLOT_BYTES
+        kind, length = _HEAD.unpack_from(self.mm, start)
+        total = _HEAD.size + length
+        count = -(-total // SLOT_BYTES)
+        end = start + total
+        if end <= len(self.mm):
+            data = self.mm[start + _HEAD.size:end]
+        else:
+            data = self.mm[start + _HEAD.size:] + self.mm[:end - len(self.mm)]
+        self.tail = (self.tail + count) % self.n
+        for _ in range(count):
+            self.free.release()
+        return kind, data
+
+    def dispatch(self, sink) -> bool:
+        """Handle one record; False on the closing record."""
+        kind, data = self._read()
+        if kind == _TICK:
+            sink.tick(*self._decode(data))
+        elif kind == _EVENT:
+            sink.event(*orjson.loads(data))
+        elif kind == _METADATA:
+            sink.metadata(*orjson.loads(data))
+        elif kind == _LAYOUT:
+            arrays, scalars, ia, isc, timing = orjson.loads(data)
+            self.layout = TickLayout(tuple((p, d, tuple(s)) for p, d, s in arrays), tuple(map(tuple, scalars)),
+                                     tuple(ia), tuple(isc), tuple(timing))
+            self._scalar = struct.Struct("<" + "".join("d" if c == "f" else "q" if c == "i" else "?7x"
+                                                       for _, c in self.layout.scalars))
+        elif kind == _CLOSE:
+            return False
+        return True
+
+    def _decode(self, data: bytes):
+        lay = self.layout
+        vec = np.frombuffer(data, np.float64, lay.n_array_values).copy()
+        values, offset = {}, 0
+        for path, dtype, shape in lay.arrays:
+            size = int(np.prod(shape))
+            part = vec[offset:offset + size].reshape(shape)
+            values[path] = part if dtype == "<f8" else part.astype(dtype)
+            offset += size
+        for (path, c), x in zip(lay.scalars, self._scalar.unpack_from(data, 8 * lay.n_array_values)):
+            values[path] = float(x) if c == "f" else int(x) if c == "i" else bool(x)
+        state = SimpleNamespace(**{n: values[f"state.{n}"] for n in _STATE})
+        ref = SimpleNamespace(**{n: values[f"ref.{n}"] for n in _REF})
+        cmd = SimpleNamespace(**{n: values[f"cmd.{n}"] for n in _CMD})
+        internals = {n: values[f"internals.{n}"] for n in (*lay.internal_arrays, *lay.internal_scalars)}
+        timing = {key: values[f"timing.{key}"] for key in lay.timing}
+        return (values["t_s"], values["k"], state, ref, values["requested"], cmd, internals, timing)

@@ -1,0 +1,217 @@
+"""The log writer process: the same bytes as an in-process log, nothing silently lost,
+a dead writer or a dead loop detected, a full ring counted and reported."""
+import multiprocessing as mp
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from hil.analysis import read_log
+from hil.config import load_config
+from hil.log import McapLog
+from hil.log_writer import SLOT_BYTES, LogWriterError, RingLog
+from hil.runner import run
+from hil.safety import SafeCommand
+from hil.signals import JointState, Reference
+
+from conftest import CONFIGS
+
+JOINTS = ["shoulder", "elbow"]
+START_NS = 1_700_000_000_000_000_000
+
+
+def _ticks(n: int, internals_size: int = 8, seed: int = 0):
+    """Ticks as the loop hands them to the log: fresh arrays, ints, bools, a scalar internal."""
+    rng = np.random.default_rng(seed)
+    timing_keys = ("scheduled_s", "start_s", "lateness_us", "read_us", "control_us", "write_us", "compute_us", "log_us")
+    for k in range(n):
+        q, qd, tau = rng.normal(size=2), rng.normal(size=2), rng.normal(size=2)
+        state = JointState(q, qd, tau, rng.integers(0, 3, size=2), np.zeros(0))
+        ref = Reference(rng.normal(size=2), rng.normal(size=2), rng.normal(size=2))
+        requested = rng.normal(size=2) * 10
+        cmd = SafeCommand(np.clip(requested, -5, 5), np.abs(requested) > 5, False)
+        internals = {"S": rng.normal(size=2), "a_hat": rng.normal(size=internals_size), "V": float(rng.random())}
+        timing = {key: float(rng.random()) for key in timing_keys} | {"overrun": bool(k % 7 == 0)}
+        yield k * 1e-3, k, state, ref, requested, cmd, internals, timing
+
+
+def _write(log, ticks, events_every: int = 250):
+    log.metadata("hil.true_parameters", {"a": "[1.0, 2.0]"})
+    log.event(0.0, "start", "slotine_li on 2 joints")
+    for i, tick in enumerate(ticks):
+        log.tick(*tick)
+        if i % events_every == events_every - 1:
+            log.event(tick[0], "payload_attach", "payload of 0.4 kg attached at the tip " + "x" * (i % 3000))
+    log.event(0.5, "stop", "completed")
+    log.close()
+
+
+def _pair(tmp_path, n=2600, **ring):
+    """The same calls through both writers. Flushing (which ends a chunk) is paced by wall
+    time for crash safety; it is set beyond the test's length so chunks end by size alone."""
+    args = ({"loop": {"rate_hz": 1000.0}}, JOINTS, ("S", "a_hat", "V"), 1e9)
+    inline = McapLog(tmp_path / "inline.mcap", *args, start_ns=START_NS)
+    _write(inline, _ticks(n, **{k: v for k, v in ring.items() if k == "internals_size"}))
+    ringed = RingLog(tmp_path / "ring.mcap", *args, start_ns=START_NS,
+                     **{k: v for k, v in ring.items() if k != "internals_size"})
+    _write(ringed, _ticks(n, **{k: v for k, v in ring.items() if k == "internals_size"}))
+    return (tmp_path / "inline.mcap").read_bytes(), (tmp_path / "ring.mcap").read_bytes(), ringed
+
+
+def test_the_writer_process_writes_the_same_bytes_as_the_loops_thread(tmp_path):
+    inline, ringed, log = _pair(tmp_path, blocking=True)
+    assert log.dropped_ticks == 0
+    assert inline == ringed
+
+
+def test_ticks_longer_than_a_slot_and_a_ring_that_wraps_and_fills(tmp_path):
+    """60-parameter estimates make a tick span two slots; a 16-slot ring wraps every few
+    ticks and is full most of the time, so the loop waits (lockstep) and nothing is lost."""
+    inline, ringed, log = _pair(tmp_path, n=1500, blocking=True, ring_slots=16, internals_size=110)
+    assert 8 * (110 + 30) > SLOT_BYTES
+    assert log.dropped_ticks == 0 and inline == ringed
+
+
+def test_a_signal_that_changes_shape_gets_a_new_layout(tmp_path):
+    args = ({}, ["a"], ("x",), 1e9)
+    z = np.zeros(1)
+    logs = [McapLog(tmp_path / "i.mcap", *args, start_ns=START_NS),
+            RingLog(tmp_path / "r.mcap", *args, start_ns=START_NS, blocking=True)]
+    for log in logs:
+        for k in range(1300):
+            state = JointState(z, z, z, np.zeros(1, dtype=np.int64))
+            x = np.array([1.0, 2.0]) if 1000 <= k < 1100 else 1.0
+            log.tick(k * 1e-3, k, state, Reference(z, z, z), z, SafeCommand(z, np.zeros(1, bool), False), {"x": x},
+                     {"scheduled_s": 0.0, "overrun": False})
+        log.close()
+    assert (tmp_path / "i.mcap").read_bytes() == (tmp_path / "r.mcap").read_bytes()
+
+
+def test_a_full_ring_in_realtime_drops_ticks_counts_them_and_says_so(tmp_path):
+    log = RingLog(tmp_path / "full.mcap", {}, JOINTS, ("S", "a_hat", "V"), blocking=False, ring_slots=64)
+    ticks = list(_ticks(400))
+    os.kill(log.process.pid, signal.SIGSTOP)  # the writer stalls (a slow disk)
+    while open(f"/proc/{log.process.pid}/stat").read().split(")")[1].split()[0] != "T":
+        time.sleep(0.001)
+    try:
+        for tick in ticks[:200]:
+            log.tick(*tick)
+    finally:
+        os.kill(log.process.pid, signal.SIGCONT)
+    assert log.dropped_ticks == 200 - 63  # the ring held the tick layout and 63 ticks
+    deadline = time.monotonic() + 30.0
+    while log._free.get_value() < 64 and time.monotonic() < deadline:  # the writer catches up
+        time.sleep(0.01)
+    for tick in ticks[200:230]:  # fewer than the ring holds: all kept, after the overflow event
+        log.tick(*tick)
+    log.close()
+    assert log.dropped_ticks == 137
+    logged = read_log(tmp_path / "full.mcap")
+    assert logged.topics["/timing"]["tick"].tolist() == list(range(63)) + list(range(200, 230))
+    overflow = [e for e in logged.events if e["kind"] == "log_overflow"]
+    assert len(overflow) == 2, overflow  # when it began, and the total at the end
+    assert "137 ticks dropped" in overflow[-1]["message"]
+
+
+def test_a_killed_writer_is_seen_at_the_next_tick(tmp_path):
+    log = RingLog(tmp_path / "k.mcap", {}, JOINTS, ("S", "a_hat", "V"), blocking=True, flush_interval_s=0.01)
+    ticks = _ticks(10_000)
+    for _ in range(500):
+        log.tick(*next(ticks))
+    time.sleep(0.1)
+    os.kill(log.process.pid, signal.SIGKILL)
+    log.process.join(5.0)
+    with pytest.raises(LogWriterError, match="killed by signal 9"):
+        log.tick(*next(ticks))
+    with pytest.raises(LogWriterError, match="killed by signal 9"):
+        log.close()
+    assert read_log(tmp_path / "k.mcap").recovered  # what it had flushed is readable
+
+
+def _loop_that_dies(path):
+    log = RingLog(path, {}, JOINTS, ("S", "a_hat", "V"), blocking=True)
+    log.event(0.0, "start", "go")
+    for tick in _ticks(3000):
+        log.tick(*tick)
+    os.kill(os.getpid(), signal.SIGKILL)  # no close(): the loop's process is gone
+
+
+def test_when_the_loop_dies_the_writer_finishes_the_file(tmp_path):
+    child = mp.get_context("fork").Process(target=_loop_that_dies, args=(tmp_path / "orphan.mcap",))
+    child.start()
+    child.join(30.0)
+    assert child.exitcode == -signal.SIGKILL
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline:  # the orphaned writer drains the ring and writes the summary
+        try:
+            log = read_log(tmp_path / "orphan.mcap")
+            if not log.recovered:
+                break
+        except Exception:
+            pass
+        time.sleep(0.1)
+    assert not log.recovered
+    assert log.topics["/timing"]["tick"].tolist() == list(range(3000))
+
+
+def _channels(path):
+    """topic -> [(log_time - start, data)] of every message."""
+    out = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        start = None
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            start = message.log_time if start is None else start
+            out.setdefault(channel.topic, []).append(message.data)
+        attachments = [a.data for a in reader.iter_attachments()]
+    return out, attachments
+
+
+@pytest.mark.parametrize("config", ["two_link_sim.toml", "arm6_pid_mrac.toml"])
+def test_lockstep_runs_through_either_writer_log_the_same_messages(tmp_path, config):
+    """Every tick on every channel; all but the wall-clock stage times byte-identical,
+    between the two writers and between repeated runs."""
+    base = ["loop.duration_s=1.2"] if config.startswith("two") else ["loop.duration_s=0.3"]
+    logs = {}
+    for name, writer in (("a", "process"), ("b", "process"), ("inline", "inline")):
+        res = run(load_config(CONFIGS / config, base + [f'log.writer="{writer}"']), tmp_path / f"{name}.mcap")
+        logs[name] = _channels(res.log_path)[0]
+    ticks = 1200 if config.startswith("two") else 150
+    for name, channels in logs.items():
+        for topic in ("/joint_state", "/reference", "/command", "/controller", "/timing"):
+            assert len(channels[topic]) == ticks, (name, topic)
+    for name in ("b", "inline"):
+        for topic in logs["a"]:
+            if topic != "/timing":
+                assert logs[name][topic] == logs["a"][topic], (name, topic)
+
+
+def test_a_cpu_the_process_cannot_use_is_refused_in_one_line(tmp_path):
+    from hil.runner import RunError
+    cpus = os.sched_getaffinity(0)
+    cfg = load_config(CONFIGS / "two_link_sim.toml", ['loop.clock="realtime"', "loop.duration_s=0.05",
+                                                      f"loop.cpu={max(cpus) + 1}"])
+    with pytest.raises(RunError, match=r"^loop\.cpu: CPU \d+ is not available to this process \(available: "):
+        run(cfg, tmp_path / "cpu.mcap")
+    assert os.sched_getaffinity(0) == cpus
+
+
+def test_the_loop_takes_its_cpu_and_the_writer_the_others(tmp_path, monkeypatch):
+    from hil import runner
+    cpus = os.sched_getaffinity(0)
+    if len(cpus) < 2:
+        pytest.skip("needs two CPUs")
+    loop_cpu, seen, real = max(cpus), {}, runner.run_loop
+
+    def spy(*args, **kw):  # look from inside the run, as the loop starts
+        seen["loop"] = os.sched_getaffinity(0)
+        seen["writer"] = os.sched_getaffinity(args[6].process.pid)
+        return real(*args, **kw)
+    monkeypatch.setattr(runner, "run_loop", spy)
+    run(load_config(CONFIGS / "two_link_sim.toml", ['loop.clock="realtime"', "loop.duration_s=0.3", "loop.floor_s=0",
+                                                    f"loop.cpu={loop_cpu}"]), tmp_path / "pinned.mcap")
+    assert seen == {"loop": {loop_cpu}, "writer": cpus - {loop_cpu}}
+    assert os.sched_getaffinity(0) == cpus  # restored after the run

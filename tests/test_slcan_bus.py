@@ -1,0 +1,173 @@
+"""firmware_bridge.slcan_bus: python-can's slcan reading every waiting byte per call, on real ptys."""
+import os
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+from can.interfaces.slcan import slcanBus
+
+from firmware_bridge.slcan_bus import SlcanBufferedBus
+from firmware_bridge.transport import open_can_bus
+
+
+def _stream() -> bytes:
+    """SLCAN lines as an adapter sends them: data frames of every dlc, standard and
+    extended, remote frames, and OK (CR), error (BEL) and transmit (z) answers between."""
+    lines = [b"\r", b"\a"]
+    for dlc in range(9):
+        data = bytes(range(0xA0, 0xA0 + dlc)).hex().upper().encode()
+        lines += [b"t%03X%d%s\r" % (0x100 + dlc, dlc, data), b"\r",
+                  b"T%08X%d%s\r" % (0x1ABCDE00 + dlc, dlc, data), b"\a",
+                  b"r%03X%d\r" % (0x7F0 + dlc % 8, dlc), b"R%08X%d\r" % (0x10000 + dlc, dlc)]
+    lines += [b"z\r", b"t0000\r", b"\a", b"\r", b"T1FFFFFFF80011223344556677\r"]
+    return b"".join(lines)
+
+
+STREAM = _stream()
+N_LINES = STREAM.count(b"\r") + STREAM.count(b"\a")
+
+
+def _key(msg: can.Message):
+    return msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame, msg.dlc, bytes(msg.data)
+
+
+class Pty:
+    """A pty pair with an SLCAN host bus of ``cls`` on the slave end; we play the adapter on the master."""
+
+    def __init__(self, cls):
+        self.master, self.slave = os.openpty()
+        self.bus = cls(os.ttyname(self.slave), bitrate=1_000_000, timeout=0, sleep_after_open=0)
+        self.port = self.bus.serialPortOrig
+        time.sleep(0.02)
+        assert b"S8\r" in os.read(self.master, 4096)  # the host set the bitrate (and opened)
+
+    def write(self, data: bytes) -> None:
+        """Write as the adapter and wait until the host's port has it all (the pty delivers asynchronously)."""
+        waiting = self.port.in_waiting
+        os.write(self.master, data)
+        deadline = time.monotonic() + 10.0
+        while self.port.in_waiting < waiting + len(data):
+            assert time.monotonic() < deadline, "the pty did not deliver"
+            time.sleep(0.0002)
+
+    def drain(self) -> list:
+        """Every frame recv(0) gives until it says there is none."""
+        out = []
+        while (msg := self.bus.recv(0.0)) is not None:
+            out.append(_key(msg))
+        return out
+
+    def close(self) -> None:
+        self.bus.shutdown()
+        os.close(self.master)
+        os.close(self.slave)
+
+
+@pytest.fixture
+def buffered():
+    pty = Pty(SlcanBufferedBus)
+    yield pty
+    pty.close()
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """The stream as python-can's own slcanBus decodes it, all written at once."""
+    pty = Pty(slcanBus)
+    try:
+        pty.write(STREAM)
+        # python-can returns None for each answer line, so poll once per line, not until None
+        frames = [_key(m) for _ in range(N_LINES + 3) if (m := pty.bus.recv(0.0)) is not None]
+        assert pty.port.in_waiting == 0 and pty.bus.recv(0.0) is None
+    finally:
+        pty.close()
+    assert len(frames) == 4 * 9 + 2
+    return frames
+
+
+def test_the_whole_stream_at_once_decodes_as_python_can_does(buffered, reference):
+    buffered.write(STREAM)
+    assert buffered.drain() == reference
+    assert buffered.bus.recv(0.0) is None and not buffered.bus._buffer
+
+
+def test_split_at_every_byte_boundary_decodes_the_same(buffered, reference):
+    for k in range(1, len(STREAM)):
+        got = []
+        for chunk in (STREAM[:k], STREAM[k:]):
+            buffered.write(chunk)
+            got += buffered.drain()
+        assert got == reference, f"split at byte {k}"
+        assert not buffered.bus._buffer and not buffered.bus._lines
+
+
+def test_byte_by_byte_and_random_chunks_decode_the_same(buffered, reference):
+    chunkings = [np.arange(1, len(STREAM))]
+    rng = np.random.default_rng(7)
+    chunkings += [np.sort(rng.choice(np.arange(1, len(STREAM)), size=n, replace=False)) for n in (5, 20, 80)]
+    for cuts in chunkings:
+        bounds = [0, *cuts.tolist(), len(STREAM)]
+        got = []
+        for a, b in zip(bounds, bounds[1:]):
+            buffered.write(STREAM[a:b])
+            got += buffered.drain()
+        assert got == reference
+
+
+def test_a_burst_is_read_in_one_system_call(buffered):
+    calls = []
+    read = buffered.port.read
+    buffered.port.read = lambda size=1: calls.append(size) or read(size)
+    burst = b"t0118011A2B3C4D5E6F70\rt0128012A2B3C4D5E6F70\r" * 5
+    buffered.write(burst)
+    assert len(buffered.drain()) == 10
+    assert calls[0] == len(burst) and len(calls) == 2  # the burst, then the empty poll that ends the drain
+
+
+def test_partial_line_waits_for_its_end_and_timeouts_hold(buffered):
+    bus = buffered.bus
+    assert bus.recv(0.0) is None
+    t0 = time.monotonic()
+    assert bus.recv(0.1) is None and time.monotonic() - t0 >= 0.1 - 1e-3  # a lower bound only
+    buffered.write(b"t12320A")
+    assert bus.recv(0.0) is None and bytes(bus._buffer) == b"t12320A"
+    buffered.write(b"0B\r")
+    msg = bus.recv(0.0)
+    assert _key(msg) == (0x123, False, False, 2, b"\x0a\x0b") and bus.recv(0.0) is None
+
+
+def test_blocking_recv_gets_a_frame_written_later(buffered):
+    got = []
+    reader = threading.Thread(target=lambda: got.append(buffered.bus.recv(10.0)))
+    reader.start()
+    time.sleep(0.05)
+    os.write(buffered.master, b"T123456783010203\r")
+    reader.join(10.0)
+    assert not reader.is_alive() and _key(got[0]) == (0x12345678, True, False, 3, b"\x01\x02\x03")
+
+
+def test_lines_read_ahead_keep_their_order_around_get_version(buffered):
+    buffered.write(b"t1011AA\rt1021BB\rV1013\rt1031CC\r")
+    assert buffered.bus.get_version(1.0) == (10, 13)
+    assert [k[0] for k in buffered.drain()] == [0x101, 0x102, 0x103]
+
+
+def test_open_can_bus_opens_slcan_as_the_buffered_reader():
+    assert "slcan_buffered" in can.VALID_INTERFACES
+    master, slave = os.openpty()
+    try:
+        bus = open_can_bus("slcan", os.ttyname(slave), 1_000_000, sleep_after_open=0)
+        try:
+            assert isinstance(bus, SlcanBufferedBus) and bus.serialPortOrig.timeout == 0
+            time.sleep(0.05)
+            assert b"S8\r" in os.read(master, 4096)
+            bus.send(can.Message(arbitration_id=0x7, data=b"\x01", is_extended_id=False))
+            time.sleep(0.05)
+            assert os.read(master, 4096) == b"t007101\r"
+        finally:
+            bus.shutdown()
+    finally:
+        os.close(master)
+        os.close(slave)
