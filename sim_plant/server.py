@@ -91,14 +91,24 @@ class PlantServer:
         self._joints_on_bus = [[i for i in range(len(drivers)) if self._bus_of[i] == b] for b in range(len(self.buses))]
         self._delayed: list = []  # heap of (due plant time, sequence, bus, frame)
         self._sequence = itertools.count()
-        # (t, q, qd, tau) at the start of every substep, long enough to look back feedback_delay_s.
+        # (t, q, qd, tau) at the start of every substep, long enough to look back feedback_delay_s
+        # (arrays from the general path, sequences of floats from the model's stepper).
         self._history = collections.deque(maxlen=int(math.ceil(feedback_delay_s / max_step_s)) + 3)
         self.frames_ignored = 0
+        #: integrate with the model's plain-float RK4 (:meth:`ArmModel.rk4_stepper`) where it has
+        #: one and no wall is present; False: always the general numpy path (the reference)
+        self.fast_path = True
+        self._stepper_model: ArmModel | None = None  # the model self._stepper was built for
+        self._stepper = None
+        # the drivers that send frames unasked (the others' next_cyclic_s is SimDriver's: never)
+        self._cyclic_drivers = [(i, d) for i, d in enumerate(drivers)
+                                if type(d).next_cyclic_s is not SimDriver.next_cyclic_s or "next_cyclic_s" in vars(d)]
 
     # -- physics -----------------------------------------------------------
     def torques(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """The drivers' joint torques [N·m]."""
-        return np.array([d.torque(t, q[i], qd[i]) for i, d in enumerate(self.drivers)])
+        return np.array([d.torque(t, x, w) for d, x, w in zip(self.drivers, np.asarray(q).tolist(),
+                                                               np.asarray(qd).tolist())])
 
     def external_torques(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """J^T F of every wall in contact [N·m]."""
@@ -129,15 +139,38 @@ class PlantServer:
         x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
         self.q, self.qd = x[:n], x[n:]
 
+    def _fast_stepper(self):
+        """The model's plain-float RK4 step under the drivers' torques, or None: the general path
+        (walls push inside the stages; a model without one; ``fast_path`` off)."""
+        if self.walls or not self.fast_path:
+            return None
+        if self._stepper_model is not self.model:  # first use, or a payload attached or let go
+            self._stepper = self.model.rk4_stepper()
+            self._stepper_model = self.model
+        return self._stepper
+
     def _integrate(self, t_end: float) -> None:
         span = t_end - self.t
         if span <= 0.0:
             return
         steps = max(1, math.ceil(span / self.max_step_s - 1e-9))
         h = span / steps
+        step = self._fast_stepper()
+        if step is None:
+            for i in range(steps):
+                self._rk4(h)
+                self.t = t_end if i == steps - 1 else self.t + h
+            return
+        t, q, qd, history = self.t, self.q.tolist(), self.qd.tolist(), self._history
+        # the drivers hold their commands until t_end (nothing is received meanwhile); t_end + h
+        # bounds every stage's time however the substeps' times round
+        torques = [d.torque_function(t, t_end + h) for d in self.drivers]
         for i in range(steps):
-            self._rk4(h)
-            self.t = t_end if i == steps - 1 else self.t + h
+            q_next, qd_next, tau = step(t, h, q, qd, torques)
+            history.append((t, q, qd, tau))
+            q, qd = q_next, qd_next
+            t = t_end if i == steps - 1 else t + h
+        self.t, self.q, self.qd = t, np.array(q, dtype=float), np.array(qd, dtype=float)
 
     def advance_to(self, t_end: float) -> None:
         """Integrate with the drivers' present commands up to plant time ``t_end`` [s];
@@ -172,9 +205,10 @@ class PlantServer:
         for earlier in reversed(self._history):
             if earlier[0] <= t:
                 w = (t - earlier[0]) / (later[0] - earlier[0])
-                return tuple((1.0 - w) * a + w * b for a, b in zip(earlier[1:], later[1:]))
+                return tuple((1.0 - w) * np.asarray(a, dtype=float) + w * np.asarray(b, dtype=float)
+                             for a, b in zip(earlier[1:], later[1:]))
             later = earlier
-        return later[1:]
+        return tuple(np.asarray(x, dtype=float) for x in later[1:])
 
     # -- the wire ----------------------------------------------------------
     def _receive(self, msg, b: int = 0):
@@ -223,7 +257,15 @@ class PlantServer:
             _, _, b, frame = heapq.heappop(self._delayed)
             self.buses[b].send(frame)
 
-    def _send_reply(self, i, state: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    def _reply_state(self) -> tuple[list[float], list[float], list[float]]:
+        """:meth:`sample` at ``now - feedback_delay_s`` (what replies report), as lists of floats."""
+        if self.feedback_delay_s <= 0.0 or not self._history:  # sample's "now", without its arrays
+            q, qd = self.q.tolist(), self.qd.tolist()
+            return q, qd, [d.torque(self.t, x, w) for d, x, w in zip(self.drivers, q, qd)]
+        q, qd, tau = self.sample(self.t - self.feedback_delay_s)
+        return q.tolist(), qd.tolist(), tau.tolist()
+
+    def _send_reply(self, i, state: tuple[list[float], list[float], list[float]]) -> None:
         q, qd, tau = state
         if isinstance(i, tuple):  # (bus, request) of a board
             b, answer = i
@@ -242,7 +284,7 @@ class PlantServer:
     def _send_cyclic(self) -> None:
         """The frames drivers send unasked that are due by now."""
         state = None
-        for i, d in enumerate(self.drivers):
+        for i, d in self._cyclic_drivers:
             while d.next_cyclic_s() <= self.t + 1e-9:
                 state = state or self.sample(self.t - self.feedback_delay_s)
                 q, qd = self._reported((i,), state[0], state[1])
@@ -266,7 +308,7 @@ class PlantServer:
                         bus.unplug()
 
     def _next_cyclic_s(self) -> float:
-        return min((d.next_cyclic_s() for d in self.drivers), default=math.inf)
+        return min((d.next_cyclic_s() for _, d in self._cyclic_drivers), default=math.inf)
 
     def step_to(self, t_end: float) -> None:
         """Lockstep service: receive pending frames now, integrate to ``t_end``, reply."""
@@ -278,7 +320,7 @@ class PlantServer:
                     answer.append(i)
         self.advance_to(t_end)
         if answer:
-            state = self.sample(self.t - self.feedback_delay_s)
+            state = self._reply_state()
             for i in answer:
                 self._send_reply(i, state)
         self._send_cyclic()
@@ -308,7 +350,7 @@ class PlantServer:
                     answer.append(i)
                 b, msg = recv(0.0)
             if answer:
-                state = self.sample(self.t - self.feedback_delay_s)
+                state = self._reply_state()
                 for i in answer:
                     self._send_reply(i, state)
             self._send_cyclic()

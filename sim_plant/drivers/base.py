@@ -2,8 +2,19 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 
 import can
+
+
+def no_torque(t: float, q: float, qd: float) -> float:
+    """A driver's torque while it applies none (disabled, faulted, timed out)."""
+    return 0.0
+
+
+def constant_torque(tau: float) -> Callable[[float, float, float], float]:
+    """A driver's torque while it applies ``tau`` whatever the joint does."""
+    return lambda t, q, qd: tau
 
 
 class SimDriver(ABC):
@@ -29,6 +40,13 @@ class SimDriver(ABC):
     @abstractmethod
     def torque(self, t: float, q: float, qd: float) -> float:
         """Torque [N·m] the driver applies to its joint at this instant."""
+
+    def torque_function(self, t0: float, t1: float) -> Callable[[float, float, float], float]:
+        """The integrator's twin of :meth:`torque` for plant times in [t0, t1] during which the
+        driver receives nothing: f(t, q, qd) equal to ``torque(t, q, qd)`` there, with the same
+        effects on the driver. Drivers return a cheaper function where their law is fixed over
+        the interval (no timeout falls in it); the default is :meth:`torque` itself."""
+        return self.torque
 
     @abstractmethod
     def reply(self, q: float, qd: float, torque_nm: float) -> can.Message:

@@ -6,6 +6,7 @@ import can
 
 from firmware_bridge.protocols.base import Feedback
 from firmware_bridge.protocols.damiao import pack_dm_reply
+from sim_plant.drivers.base import no_torque
 from sim_plant.drivers.mit import SimMitDriver
 
 
@@ -16,7 +17,10 @@ class SimDamiaoDriver(SimMitDriver):
         self.fault_status = code or 0xA  # over-current
 
     def torque(self, t: float, q: float, qd: float) -> float:
-        return 0.0 if self.fault_status else super().torque(t, q, qd)
+        return 0.0 if self.fault_status else SimMitDriver.torque(self, t, q, qd)
+
+    def torque_function(self, t0: float, t1: float):
+        return no_torque if self.fault_status else SimMitDriver.torque_function(self, t0, t1)
 
     def reply(self, q: float, qd: float, torque_nm: float) -> can.Message:
         status = self.fault_status or (1 if self.enabled else 0)

@@ -1,7 +1,7 @@
 """A joint of a simulated HSP serial board (:mod:`sim_plant.hsp_board` speaks for it)."""
 from __future__ import annotations
 
-from sim_plant.drivers.base import SimDriver
+from sim_plant.drivers.base import SimDriver, constant_torque
 
 
 class SimHspJoint(SimDriver):
@@ -25,6 +25,9 @@ class SimHspJoint(SimDriver):
 
     def torque(self, t: float, q: float, qd: float) -> float:
         return self.torque_nm if self.enabled else 0.0
+
+    def torque_function(self, t0: float, t1: float):
+        return constant_torque(self.torque(t0, 0.0, 0.0))  # only the board changes it, between steps
 
     def reply(self, q: float, qd: float, torque_nm: float):
         raise NotImplementedError("an HSP joint answers through its board")

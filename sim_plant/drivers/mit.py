@@ -15,9 +15,19 @@ from firmware_bridge.protocols.base import Feedback
 from firmware_bridge.protocols.mit import (
     ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO, MitCommand, MitLimits, pack_reply, unpack_command,
 )
-from sim_plant.drivers.base import SimDriver
+from sim_plant.drivers.base import SimDriver, no_torque
 
 _ZERO = MitCommand(0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def mit_law(kp: float, p_des: float, zero_offset: float, kd: float, v_des: float, t_ff: float, t_max: float):
+    """The MIT inner loop of :meth:`SimMitDriver.torque` with its command held: f(t, q, qd)."""
+    lo, zero_offset = -t_max, float(zero_offset)  # SET_ZERO may have left a numpy scalar: the same value
+
+    def law(t: float, q: float, qd: float) -> float:
+        tau = kp * (p_des - (q - zero_offset)) + kd * (v_des - qd) + t_ff
+        return lo if tau < lo else t_max if tau > t_max else tau
+    return law
 
 
 class SimMitDriver(SimDriver):
@@ -67,9 +77,22 @@ class SimMitDriver(SimDriver):
             return 0.0
         if self.command_timeout_s > 0.0 and t - self.last_command_t > self.command_timeout_s:
             return 0.0
-        c = self.cmd
+        c, t_max = self.cmd, self.limits.t_max
         tau = c.kp * (c.p_des - (q - self.zero_offset_rad)) + c.kd * (c.v_des - qd) + c.t_ff
-        return min(max(tau, -self.limits.t_max), self.limits.t_max)
+        # min(max(tau, -t_max), t_max) (NaN passes through as there), without the builtins' cost
+        return -t_max if tau < -t_max else t_max if tau > t_max else tau
+
+    def torque_function(self, t0: float, t1: float):
+        if not self.enabled or self.error_code:
+            return no_torque
+        timeout = self.command_timeout_s
+        if timeout > 0.0:
+            if t0 - self.last_command_t > timeout:
+                return no_torque  # timed out already, so for the whole interval
+            if t1 - self.last_command_t > timeout:
+                return self.torque  # it times out inside the interval
+        c = self.cmd
+        return mit_law(c.kp, c.p_des, self.zero_offset_rad, c.kd, c.v_des, c.t_ff, self.limits.t_max)
 
     def reply(self, q: float, qd: float, torque_nm: float) -> can.Message:
         fb = Feedback(q - self.zero_offset_rad, qd, torque_nm, self.temperature_c, self.error_code)

@@ -21,7 +21,7 @@ from firmware_bridge.protocols.odrive import (
     VELOCITY_CONTROL, ODriveParams,
     arbitration_id, pack_floats, pack_heartbeat,
 )
-from sim_plant.drivers.base import SimDriver
+from sim_plant.drivers.base import SimDriver, constant_torque, no_torque
 
 WATCHDOG_TIMER_EXPIRED, ESTOP_REQUESTED = 0x1000000, 0x2000000
 VEL_GAIN_NM_PER_TURN_S = 0.16  # the ODrive's default controller.config.vel_gain (at the motor)
@@ -106,6 +106,14 @@ class SimODriveDriver(SimDriver):
         else:
             tau = self.input_torque_nm * n
         return min(max(tau, -self.params.t_max), self.params.t_max)
+
+    def torque_function(self, t0: float, t1: float):
+        if self.axis_state != CLOSED_LOOP_CONTROL or self.control_mode not in (TORQUE_CONTROL, VELOCITY_CONTROL):
+            return no_torque
+        if (self.axis_error or self.control_mode != TORQUE_CONTROL
+                or (self.command_timeout_s > 0.0 and t1 - self.last_command_t > self.command_timeout_s)):
+            return self.torque  # it disarms on the way (as torque() does), or follows the velocity
+        return constant_torque(self.torque(t0, 0.0, 0.0))  # torque control: Input_Torque alone
 
     def reply(self, q: float, qd: float, torque_nm: float) -> can.Message:
         """The encoder estimates (the ODrive has no reply to a command; :meth:`cyclic` sends this)."""

@@ -3,9 +3,16 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
+
+#: a joint's torque(t, q_i, q_i') [N·m]
+TorqueFunction = Callable[[float, float, float], float]
+#: step(t, h, q, qd, torques) -> (q, qd, tau at t), plain floats: see :meth:`ArmModel.rk4_stepper`
+RK4Stepper = Callable[[float, float, Sequence[float], Sequence[float], Sequence[TorqueFunction]],
+                      tuple[Sequence[float], Sequence[float], Sequence[float]]]
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,6 +138,20 @@ class ArmModel(ABC):
         """q'' from eq. 9 for joint torques ``tau`` [N·m]."""
         rhs = tau - self.coriolis_matrix(q, qd) @ qd - self.friction_torque(qd) - self.gravity_torque(q)
         return np.linalg.solve(self.inertia_matrix(q), rhs)
+
+    def rk4_stepper(self) -> RK4Stepper | None:
+        """The integrator's hot path: one classical RK4 step of x = (q, q') in plain floats,
+
+            step(t, h, q, qd, torques) -> (q(t + h), q'(t + h), tau(t)),
+
+        under the joint torques ``torques[i](t, q_i, q_i')`` (evaluated at every stage) and
+        this model's :meth:`acceleration`. q, qd and the results are sequences of n floats;
+        tau(t) is the torques at the step's start. Stages at t, t + h/2, t + h/2, t + h, then
+        x + (h/6)(k1 + 2(k2 + k3) + k4): it must equal the numpy formulation (the plant's
+        general path) to rounding. None (the default): the model has none and the plant
+        uses the general path. A stepper is bound to this instance's parameters: build a
+        new one for a :meth:`with_tip_mass` copy."""
+        return None
 
     def kinetic_energy(self, q: np.ndarray, qd: np.ndarray) -> float:
         return 0.5 * float(qd @ self.inertia_matrix(q) @ qd)

@@ -35,6 +35,31 @@ class OneLink(ArmModel):
     def acceleration(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
         return (tau - self.friction_torque(qd) - self.gravity_torque(q)) / self._H[0, 0]
 
+    def rk4_stepper(self):
+        """:meth:`acceleration` and RK4 in plain floats (the numpy path's operations, in its order;
+        numpy's tanh, as :meth:`friction_torque` has it)."""
+        H, mgc, delta, v = float(self._H[0, 0]), self._mgc, self.links[0].com_angle_rad, self.coulomb_velocity_rad_s
+        b, c = float(self.viscous[0]), float(self.coulomb[0])
+        cos = math.cos
+        tanh = (lambda x: float(np.tanh(x))) if c else (lambda x: 0.0)  # 0 tanh(.) is 0: skip it
+
+        def step(t, h, q, qd, torques):
+            (x,), (w,), (T,) = q, qd, torques
+            hh = 0.5 * h
+            u = T(t, x, w)
+            a = (u - (b * w + c * tanh(w / v)) - mgc * cos(x + delta)) / H
+            tm = t + hh
+            x2, w2 = x + hh * w, w + hh * a
+            a2 = (T(tm, x2, w2) - (b * w2 + c * tanh(w2 / v)) - mgc * cos(x2 + delta)) / H
+            x3, w3 = x + hh * w2, w + hh * a2
+            a3 = (T(tm, x3, w3) - (b * w3 + c * tanh(w3 / v)) - mgc * cos(x3 + delta)) / H
+            te = t + h
+            x4, w4 = x + h * w3, w + h * a3
+            a4 = (T(te, x4, w4) - (b * w4 + c * tanh(w4 / v)) - mgc * cos(x4 + delta)) / H
+            k = h / 6.0
+            return (x + k * (w + 2.0 * (w2 + w3) + w4),), (w + k * (a + 2.0 * (a2 + a3) + a4),), (u,)
+        return step
+
     # a = [I + m c^2, g m c cos(delta), -g m c sin(delta)] (gravity) [, D] (friction):
     # H = a1, g(q) = a2 cos q + a3 sin q.
     def parameter_names(self, friction: bool = False) -> list[str]:

@@ -68,6 +68,45 @@ class TwoLink(ArmModel):
         det = H11 * H22 - H12 * H12
         return np.array([(H22 * r1 - H12 * r2) / det, (H11 * r2 - H12 * r1) / det])
 
+    def rk4_stepper(self):
+        """:meth:`acceleration` and RK4 unrolled over the two joints in plain floats: the same
+        operations in the same order as the numpy path."""
+        h0, H22, H11c, d1, d2 = self._h, self._H22, self._H11_const, self._d1, self._d2
+        g1c, g1l, g2c = self._g1c, self._g1l, self._g2c
+        v = self.coulomb_velocity_rad_s
+        b1, b2 = (float(x) for x in self.viscous)
+        c1, c2 = (float(x) for x in self.coulomb)
+        cos, sin, tanh = math.cos, math.sin, math.tanh
+
+        def acc(q1, q2, w1, w2, t1, t2):
+            hc = h0 * cos(q2 + d2)
+            hs = h0 * sin(q2 + d2)
+            H11, H12 = H11c + 2.0 * hc, H22 + hc
+            c12 = cos(q1 + q2 + d2)
+            r1 = t1 + hs * (2.0 * w1 * w2 + w2 * w2) - (b1 * w1 + c1 * tanh(w1 / v)) - (
+                g1c * cos(q1 + d1) + g1l * cos(q1) + g2c * c12)
+            r2 = t2 - hs * w1 * w1 - (b2 * w2 + c2 * tanh(w2 / v)) - g2c * c12
+            det = H11 * H22 - H12 * H12
+            return (H22 * r1 - H12 * r2) / det, (H11 * r2 - H12 * r1) / det
+
+        def step(t, h, q, qd, torques):
+            (q1, q2), (w1, w2), (T1, T2) = q, qd, torques
+            hh = 0.5 * h
+            u1, u2 = T1(t, q1, w1), T2(t, q2, w2)
+            a1, a2 = acc(q1, q2, w1, w2, u1, u2)
+            tm = t + hh
+            x1, x2, v1, v2 = q1 + hh * w1, q2 + hh * w2, w1 + hh * a1, w2 + hh * a2
+            b1_, b2_ = acc(x1, x2, v1, v2, T1(tm, x1, v1), T2(tm, x2, v2))
+            x1, x2, s1, s2 = q1 + hh * v1, q2 + hh * v2, w1 + hh * b1_, w2 + hh * b2_
+            c1_, c2_ = acc(x1, x2, s1, s2, T1(tm, x1, s1), T2(tm, x2, s2))
+            te = t + h
+            x1, x2, z1, z2 = q1 + h * s1, q2 + h * s2, w1 + h * c1_, w2 + h * c2_
+            e1, e2 = acc(x1, x2, z1, z2, T1(te, x1, z1), T2(te, x2, z2))
+            k = h / 6.0
+            return ((q1 + k * (w1 + 2.0 * (v1 + s1) + z1), q2 + k * (w2 + 2.0 * (v2 + s2) + z2)),
+                    (w1 + k * (a1 + 2.0 * (b1_ + c1_) + e1), w2 + k * (a2 + 2.0 * (b2_ + c2_) + e2)), (u1, u2))
+        return step
+
     # Slotine and Li's parameters, with delta_e = -delta2 the forearm's centre-of-mass
     # angle measured clockwise: a1 = I1 + m1 c1^2 + I2 + m2 c2^2 + m2 l1^2,
     # a2 = I2 + m2 c2^2, a3 = m2 l1 c2 cos(delta_e), a4 = m2 l1 c2 sin(delta_e), so that

@@ -368,6 +368,50 @@ class UrdfArm(ArmModel):
         tau = np.asarray(tau, dtype=float) - self.viscous * qd - self.coulomb * np.tanh(qd / self.coulomb_velocity_rad_s)
         return self._out(pin.aba(self._model, self._data, self._in(q), self._in(qd), self._in(tau)))
 
+    def rk4_stepper(self):
+        """RK4 with :meth:`acceleration` (friction in floats, then ``pin.aba`` on this instance's
+        model and work area) and the state in plain floats. Coulomb friction takes numpy's
+        tanh, as :meth:`acceleration` does (libm's differs in the last bit)."""
+        model, data, aba, array, np_tanh = self._model, self._data, pin.aba, np.array, np.tanh
+        v, b, c = self.coulomb_velocity_rad_s, self.viscous.tolist(), self.coulomb.tolist()
+        coulomb = any(c)  # without it, tau - D q' - 0 tanh(.) is tau - D q' exactly
+        to_pin = None if self._to_pin is None else self._to_pin.tolist()
+        perm = None if self._perm is None else self._perm.tolist()
+
+        def aba_cfg(q, w, u):  # q'' [config order] from arrays of q' and lists of q and tau after friction
+            if to_pin is None:
+                return aba(model, data, array(q), w, array(u)).tolist()
+            a = aba(model, data, array([q[i] for i in to_pin]), w[to_pin], array([u[i] for i in to_pin])).tolist()
+            return [a[i] for i in perm]
+
+        def stage(t, q, qd, torques):  # q'' at a later stage, the torques evaluated there
+            w = array(qd)
+            if coulomb:
+                return aba_cfg(q, w, [f(t, x, y) - bb * y - cc * z for f, x, y, bb, cc, z
+                                      in zip(torques, q, qd, b, c, np_tanh(w / v).tolist())])
+            return aba_cfg(q, w, [f(t, x, y) - bb * y for f, x, y, bb in zip(torques, q, qd, b)])
+
+        def step(t, h, q, qd, torques):
+            hh = 0.5 * h
+            tau = [f(t, x, y) for f, x, y in zip(torques, q, qd)]
+            w = array(qd)
+            if coulomb:
+                u = [y - bb * x - cc * z for y, x, bb, cc, z in zip(tau, qd, b, c, np_tanh(w / v).tolist())]
+            else:
+                u = [y - bb * x for y, x, bb in zip(tau, qd, b)]
+            a1 = aba_cfg(q, w, u)
+            tm = t + hh
+            v2 = [y + hh * a for y, a in zip(qd, a1)]
+            a2 = stage(tm, [x + hh * y for x, y in zip(q, qd)], v2, torques)
+            v3 = [y + hh * a for y, a in zip(qd, a2)]
+            a3 = stage(tm, [x + hh * y for x, y in zip(q, v2)], v3, torques)
+            v4 = [y + h * a for y, a in zip(qd, a3)]
+            a4 = stage(t + h, [x + h * y for x, y in zip(q, v3)], v4, torques)
+            k = h / 6.0
+            return ([x + k * (k1 + 2.0 * (k2 + k3) + k4) for x, k1, k2, k3, k4 in zip(q, qd, v2, v3, v4)],
+                    [x + k * (k1 + 2.0 * (k2 + k3) + k4) for x, k1, k2, k3, k4 in zip(qd, a1, a2, a3, a4)], tau)
+        return step
+
     def with_tip_mass(self, mass: float) -> UrdfArm:
         """A copy with a point mass [kg] rigidly attached at the tip frame (same base-parameter columns)."""
         if self._tip is None:
