@@ -129,12 +129,15 @@ def runner_floor(path: Path) -> dict | None:
 
 def lockstep_case(config: str, duration_s: float, out: Path) -> dict:
     cfg = _config(config, "lockstep", duration_s)
+    t0 = time.perf_counter()
     res = run(cfg, out)
+    whole_s = time.perf_counter() - t0  # until the log is finished: the writer may still be draining its ring
     t = log_timing(res.log_path)
     tick_us = res.wall_s / res.loop.ticks * 1e6
     st = t["stages"]
-    return {"config": config, "ticks": res.loop.ticks, "rate_hz": cfg.loop.rate_hz, "wall_s": res.wall_s,
-            "speed": res.loop.ticks * cfg.loop.period_s / res.wall_s, "tick_us": tick_us, "stages": st,
+    return {"config": config, "ticks": res.loop.ticks, "rate_hz": cfg.loop.rate_hz, "wall_s": whole_s,
+            "loop_wall_s": res.wall_s, "speed": res.loop.ticks * cfg.loop.period_s / whole_s, "tick_us": tick_us,
+            "stages": st,
             # the rest of a lockstep tick is the simulated plant (integration and its side of the bus)
             "rest_us": tick_us - st["compute_us"][2] - st["log_us"][2], "dropped": res.dropped_ticks}
 

@@ -43,6 +43,7 @@ class JointBus(JointLink):
         self.send_errors = 0
         self._failed_ticks = 0
         self._events: list[tuple[str, str]] = []
+        self._frames: list = [None] * self.n_joints  # command()'s, refilled every tick
 
     def _send(self, msgs: Sequence[can.Message]) -> bool:
         """Send every frame; False (and an event) if any was refused."""
@@ -72,10 +73,19 @@ class JointBus(JointLink):
         self._check(self._send([m for d in chosen for m in d.set_zero()]))
 
     def command(self, torques_nm: Sequence[float]) -> None:
-        self._check(self._send([d.command(float(tau)) for d, tau in zip(self.drivers, torques_nm)]))
+        frames = self._frames  # one per driver, every frame built before the first is sent
+        if len(torques_nm) != len(frames):
+            frames = [d.command(float(tau)) for d, tau in zip(self.drivers, torques_nm)]
+        else:
+            for i, (d, tau) in enumerate(zip(self.drivers, torques_nm)):
+                frames[i] = d.command(float(tau))
+        self._check(self._send(frames))
 
     def request_sensors(self) -> None:
-        self._check(self._send([s.request() for s in self.sensors]))
+        # A failed request is a bus_error event; the tick's command sends alone decide whether
+        # the bus is failing (a request must neither reset nor double that count).
+        if self.sensors:
+            self._send([s.request() for s in self.sensors])
 
     def _check(self, ok: bool) -> None:
         self._failed_ticks = 0 if ok else self._failed_ticks + 1
@@ -99,7 +109,7 @@ class JointBus(JointLink):
             else:
                 self.unexpected_frames += 1
         n = self.n_joints
-        return latest[:n], latest[n:]
+        return (latest, []) if n == len(latest) else (latest[:n], latest[n:])
 
     def _recv(self) -> can.Message | None:
         try:

@@ -13,7 +13,7 @@ from mcap.stream_reader import StreamReader
 
 from hil.columns import MEDIA_TYPE as COLUMNS_MEDIA_TYPE
 from hil.columns import unpack
-from hil.log import REFERENCE_KEYS
+from hil.log import REFERENCE_KEYS, TICK_TOPIC
 from hil.trajectories import TRAJECTORIES
 
 
@@ -43,14 +43,14 @@ def _seeking(f, topics, progress=None):
         columns = _columns(reader, topics, progress)
     except Exception:  # unreadable blocks in a finished file: the messages are the record
         columns = None
-    wanted = ["/events"] if columns is not None else [*topics, "/events"]
+    wanted = ["/events"] if columns is not None else [TICK_TOPIC, *topics, "/events"]  # (old logs: per part)
     return meta, [(c.topic, m.data) for _, c, m in reader.iter_messages(topics=wanted)], columns
 
 
 def _columns(reader, topics, progress=None) -> dict[str, dict[str, np.ndarray]] | None:
     """The wanted topics from the columnar blocks, if they cover every tick of the log."""
     summary = reader.get_summary()
-    timing = [cid for cid, ch in summary.channels.items() if ch.topic == "/timing"]
+    timing = [cid for cid, ch in summary.channels.items() if ch.topic in (TICK_TOPIC, "/timing")]
     ticks = sum(summary.statistics.channel_message_counts.get(cid, 0) for cid in timing) if summary.statistics else -1
     if not any(i.media_type == COLUMNS_MEDIA_TYPE for i in summary.attachment_indexes):
         return None
@@ -81,7 +81,7 @@ def _streaming(f, topics):
     """The same from the start of a file whose end is missing (a killed run): every
     complete chunk is read, the torn one at the end is not."""
     meta, channels, messages = {}, {}, []
-    wanted = {*topics, "/events"}
+    wanted = {TICK_TOPIC, *topics, "/events"}
     try:
         for record in StreamReader(f, record_size_limit=1 << 30).records:
             if isinstance(record, Channel):
@@ -130,9 +130,13 @@ def read_log(path: str | Path, topics=("/joint_state", "/reference", "/command",
         if topic == "/events":
             events.append(msg)
             continue
-        cols = rows[topic]
-        for key, value in msg.items():
-            cols.setdefault(key, []).append(value)
+        parts = ((t, msg[t[1:]]) for t in topics) if topic == TICK_TOPIC else ((topic, msg),)
+        for part, fields in parts:
+            cols = rows[part]
+            if topic == TICK_TOPIC:
+                cols.setdefault("t_s", []).append(msg["t_s"])
+            for key, value in fields.items():
+                cols.setdefault(key, []).append(value)
     config = orjson.loads(meta["hil.config"]["json"])
     log = Log(path, config, meta["hil.config"]["joints"].split(","), events=events, recovered=recovered,
               metadata=meta)

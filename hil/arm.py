@@ -32,6 +32,9 @@ class ArmIO:
         self.names = names
         n = len(names)
         self._of_link = [[i for i, (li, _) in enumerate(self.slots) if li == k] for k in range(len(self.links))]
+        # (config joint, joint on its link) of each link's joints, in the link's order
+        self._pairs = [[(i, self.slots[i][1]) for i in joints] for joints in self._of_link]
+        self._in_order = len(self.links) == 1 and self._of_link[0] == list(range(n))
         self.q, self.qd, self.tau = np.zeros(n), np.zeros(n), np.zeros(n)
         self.age = np.zeros(n, dtype=np.int64)
         self.answered = np.zeros(n, dtype=bool)
@@ -43,12 +46,12 @@ class ArmIO:
         self.age += 1
         self.faults = []
         s = 0
-        for link, joints in zip(self.links, self._of_link):
+        for link, pairs in zip(self.links, self._pairs):
             replies, readings = link.poll()
-            for i, fb in zip(joints, replies):
+            for (i, k), fb in zip(pairs, replies):
                 if fb is None:
                     continue
-                if (fault := link.fault(self.slots[i][1], fb)) is not None:
+                if (fault := link.fault(k, fb)) is not None:
                     self.faults.append(f"driver fault on joint {self.names[i]}: {fault}")
                     self.joint_faults[i] = self.faults[-1]
                 else:
@@ -91,6 +94,11 @@ class ArmIO:
 
     def write(self, tau_nm: np.ndarray) -> None:
         """Send the torques, then ask the sensors for the next tick's readings."""
+        if self._in_order and len(tau_nm) == len(self.names):  # one link, its joints in config order
+            link = self.links[0]
+            link.command(tau_nm)
+            link.request_sensors()
+            return
         for link, joints in zip(self.links, self._of_link):
             link.command(tau_nm[joints])
             link.request_sensors()

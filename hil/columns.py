@@ -30,10 +30,12 @@ class ColumnBuffer:
         self.ticks = 0
         self._zstd = zstandard.ZstdCompressor(level=1)
 
-    def add(self, topic: str, payload: dict) -> None:
+    def add(self, topic: str, t_s: float, payload: dict) -> None:
+        """One tick's fields of ``topic`` (its ``t_s`` column comes first)."""
         fields = self._columns.get(topic)
         if fields is None:
-            fields = self._columns[topic] = {key: [] for key in payload}
+            fields = self._columns[topic] = {"t_s": [], **{key: [] for key in payload}}
+        fields["t_s"].append(t_s)
         for key, value in payload.items():
             fields[key].append(value)
 

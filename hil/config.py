@@ -452,7 +452,7 @@ def _buses(root: Table, source: str) -> list[BusConfig]:
 
 
 def _bus(t: Table, key: str) -> BusConfig:
-    interface = t.string("interface", "virtual", choices=[*can.VALID_INTERFACES, SERIAL_BOARD])
+    interface = t.string("interface", "inproc", choices=[*can.VALID_INTERFACES, SERIAL_BOARD])
     name = t.string("name", ("board0" if interface == SERIAL_BOARD else "can0") if key == "bus" else None)
     if name is None:
         raise t.error("name", "missing (required): joints choose their bus by name")

@@ -11,11 +11,11 @@ services, no parameters), so nothing connected to it can command the arm. It bin
 127.0.0.1 unless told otherwise.
 
 It never slows the loop. :meth:`LiveView.tick` keeps at most ``rate_hz`` ticks per
-second of wall time (default 50; a 1 kHz loop needs no 1 kHz plot), all five per-tick
-channels of the same tick together, and only appends a kept tick to a bounded queue:
-no encoding, no I/O, no lock, no thread wake-up. A background thread polls the queue
-every ``poll_s`` (5 ms), encodes and publishes, and only the channels some client
-subscribes to. When the queue is full (the thread or the client
+second of wall time (default 50; a 1 kHz loop needs no 1 kHz plot), and only appends
+a kept tick to a bounded queue: no encoding, no I/O, no lock, no thread wake-up. A
+background thread polls the queue every ``poll_s`` (5 ms), encodes and publishes, and
+only when some client subscribes. In a run the view lives in the log's writer
+process (:mod:`hil.log_writer`), not the loop's. When the queue is full (the thread or the client
 does not keep up) the tick is dropped and counted in :attr:`LiveView.dropped_ticks`
 (events in :attr:`LiveView.dropped_events`); the SDK itself keeps at most
 ``backlog`` messages per client and drops the oldest. The MCAP log stays the record:
@@ -28,7 +28,8 @@ import logging
 import threading
 import time
 
-from hil.log import PER_TICK_TOPICS, REFERENCE_KEYS, channel_schemas, encode, event_payload, tick_payloads
+from hil.log import (EVENTS_SCHEMA, REFERENCE_KEYS, TICK_TOPIC, encode, event_payload, tick_message, tick_payloads,
+                     tick_schema)
 
 INSTALL_HINT = "pip install '.[live]'"
 
@@ -107,13 +108,10 @@ class LiveView:
         self.dropped_events = 0
         self.publisher_error: Exception | None = None
 
+        self._foxglove = foxglove
+        self._reference_space = reference_space
         self._ctx = foxglove.Context()  # our own: nothing else logged in this process reaches our clients
-        metadata = {"joints": ",".join(self.joint_names)}
-        self._ch = {}
-        for topic, (schema_name, schema) in channel_schemas(self.internals, reference_space).items():
-            self._ch[topic] = foxglove.Channel(
-                topic, message_encoding="json", context=self._ctx, metadata=metadata,
-                schema=foxglove.Schema(name=schema_name, encoding="jsonschema", data=schema))
+        self._ch = {"/events": self._channel("/events", *EVENTS_SCHEMA)}
         try:
             self._server = foxglove.start_server(name=name, host=host, port=port, capabilities=[],
                                                  context=self._ctx, message_backlog_size=backlog)
@@ -126,6 +124,12 @@ class LiveView:
         self.port: int = self._server.port
         self._thread = threading.Thread(target=self._publish_forever, name="live-view", daemon=True)
         self._thread.start()
+
+    def _channel(self, topic: str, schema_name: str, schema: bytes):
+        return self._foxglove.Channel(topic, message_encoding="json", context=self._ctx,
+                                      metadata={"joints": ",".join(self.joint_names)},
+                                      schema=self._foxglove.Schema(name=schema_name, encoding="jsonschema",
+                                                                   data=schema))
 
     @property
     def url(self) -> str:
@@ -167,13 +171,14 @@ class LiveView:
                 ch.log(encode(event_payload(*item[1:])), log_time=t_ns)
             return
         _, t_s, k, state, ref, requested, cmd, internals, timing = item
-        wanted = [topic for topic in PER_TICK_TOPICS if self._ch[topic].has_sinks()]
-        if not wanted:
+        if TICK_TOPIC not in self._ch:  # advertised with the first tick, as the log writes it
+            self._ch[TICK_TOPIC] = self._channel(TICK_TOPIC, *tick_schema(internals, self.internals,
+                                                                          self._reference_space))
+        ch = self._ch[TICK_TOPIC]
+        if not ch.has_sinks():
             return
-        for topic, payload in tick_payloads(t_s, k, state, ref, requested, cmd, internals, timing,
-                                            self.internals, self._ref_keys):
-            if topic in wanted:
-                self._ch[topic].log(encode(payload), log_time=t_ns)
+        parts = tick_payloads(t_s, k, state, ref, requested, cmd, internals, timing, self.internals, self._ref_keys)
+        ch.log(encode(tick_message(t_s, parts)), log_time=t_ns)
         self.ticks_published += 1
 
     def _publish_forever(self) -> None:

@@ -1,21 +1,30 @@
 """MCAP log of every tick: JSON messages with JSON-Schema schemas (Foxglove opens it as is).
 
-Channels, one message per tick unless noted (arrays are in joint order)::
+Two channels::
 
-    /joint_state  position_rad, velocity_rad_s, torque_nm, age_ticks, force_n (sensors)
-    /reference    position_rad, velocity_rad_s, acceleration_rad_s2 (joint space),
-                  position_m, velocity_m_s, acceleration_m_s2 (task space), force_n,
-                  rate_n_s, rate2_n_s2 (force) or target, rate, rate2 = [s m, f N] (hybrid)
-    /command      requested_nm, torque_nm, clamped
-    /controller   the controller's internals (names depend on the law)
-    /timing       tick, scheduled_s, start_s, lateness_us, read_us, control_us,
-                  write_us, compute_us, log_us (of the previous tick), overrun
-    /events       t_s, kind, message  (when something happens)
+    /tick    one message per tick (arrays in joint order):
+             t_s
+             joint_state  position_rad, velocity_rad_s, torque_nm, age_ticks, force_n (sensors)
+             reference    position_rad, velocity_rad_s, acceleration_rad_s2 (joint space),
+                          position_m, velocity_m_s, acceleration_m_s2 (task space), force_n,
+                          rate_n_s, rate2_n_s2 (force) or target, rate, rate2 = [s m, f N] (hybrid)
+             command      requested_nm, torque_nm, clamped
+             controller   the controller's internals (names depend on the law)
+             timing       tick, scheduled_s, start_s, lateness_us, read_us, control_us,
+                          write_us, compute_us, log_us (of the previous tick), overrun
+    /events  t_s, kind, message  (when something happens)
 
-Every message has ``t_s`` (run time). Log time is the run's start (Unix epoch)
-plus t_s. The resolved config is the metadata record ``hil.config``. Every
-1000 ticks the same signals are also written as one columnar attachment
-(:mod:`hil.columns`), which analysis reads 10-100x faster than the messages.
+In Foxglove a signal is ``/tick.joint_state.position_rad[0]``. One message per
+tick, not one per part: the MCAP writer's cost is per message, and it set how
+fast a lockstep run could go (bench/bench.py). The /tick schema is written with
+the first tick, so each controller internal has one concrete JSON type (a number,
+or an array of numbers), which Foxglove's schema parser needs.
+
+Log time is the run's start (Unix epoch) plus t_s. The resolved config is the
+metadata record ``hil.config``. Every 1000 ticks the same signals are also
+written as one columnar attachment (:mod:`hil.columns`), which analysis reads
+10-100x faster than the messages. :func:`hil.analysis.read_log` gives the parts
+as topics: ``log.topics["/joint_state"]["position_rad"]``.
 
 The file is flushed (and fsynced) every ``flush_interval_s`` of wall time, so a
 killed process loses at most that much. :class:`McapLog` writes in the caller's
@@ -36,6 +45,8 @@ from hil.columns import BLOCK_TICKS, ColumnBuffer
 from hil.columns import MEDIA_TYPE as COLUMNS_MEDIA_TYPE
 from hil.columns import NAME as COLUMNS_NAME
 
+TICK_TOPIC = "/tick"
+#: the parts of a /tick message, as read_log (and the columnar blocks) name them
 PER_TICK_TOPICS = ("/joint_state", "/reference", "/command", "/controller", "/timing")
 #: /reference field names (value, rate, acceleration) for each space a trajectory can be in
 REFERENCE_KEYS = {
@@ -44,45 +55,65 @@ REFERENCE_KEYS = {
     "force": ("force_n", "rate_n_s", "rate2_n_s2"),
     "hybrid": ("target", "rate", "rate2"),  # [s_d m, f_d N] and their derivatives
 }
+TIMING_KEYS = ("tick", "scheduled_s", "start_s", "lateness_us", "read_us", "control_us", "write_us", "compute_us",
+               "log_us")
 _NUM = {"type": "number"}
 _NUMS = {"type": "array", "items": _NUM}
 _BOOLS = {"type": "array", "items": {"type": "boolean"}}
-_SIGNAL = {"type": ["number", "array"], "items": _NUM}  # a controller internal: scalar or vector
 _OPT = orjson.OPT_SERIALIZE_NUMPY
 
 
-def _schema(title: str, props: dict) -> bytes:
-    props = {"t_s": _NUM, **props}
-    return orjson.dumps({"title": title, "type": "object", "properties": props, "required": list(props)})
+def _object(props: dict, title: str | None = None) -> dict:
+    return {**({"title": title} if title else {}), "type": "object", "properties": props, "required": list(props)}
 
 
-def channel_schemas(controller_internals: tuple[str, ...], reference_space: str = "joint") -> dict[str, tuple[str, bytes]]:
-    """topic -> (schema name, JSON Schema) of every channel the log writes (hil.live streams the same)."""
+def _value_schema(value) -> dict:
+    """The JSON type of a logged value: a number, a boolean, or (nested) arrays of them."""
+    arr = np.asarray(value)
+    item = {"type": "boolean"} if arr.dtype == bool else _NUM
+    for _ in range(arr.ndim):
+        item = {"type": "array", "items": item}
+    return item
+
+
+def tick_schema(internals: dict, internal_names: tuple[str, ...], reference_space: str = "joint") -> tuple[str, bytes]:
+    """(schema name, JSON Schema) of /tick, given one tick's controller ``internals``."""
     ref_keys = REFERENCE_KEYS[reference_space]
-    specs = {
-        "/joint_state": ("hil.JointState", {"position_rad": _NUMS, "velocity_rad_s": _NUMS,
-                                            "torque_nm": _NUMS, "age_ticks": _NUMS, "force_n": _NUMS}),
-        "/reference": (f"hil.Reference.{reference_space}", {k: _NUMS for k in ref_keys}),
-        "/command": ("hil.Command", {"requested_nm": _NUMS, "torque_nm": _NUMS, "clamped": _BOOLS}),
-        "/controller": ("hil.ControllerInternals", {name: _SIGNAL for name in controller_internals}),
-        "/timing": ("hil.Timing", {k: _NUM for k in ("tick", "scheduled_s", "start_s", "lateness_us", "read_us",
-                                                       "control_us", "write_us", "compute_us", "log_us")}
-                    | {"overrun": {"type": "boolean"}}),
-        "/events": ("hil.Event", {"kind": {"type": "string"}, "message": {"type": "string"}}),
+    props = {
+        "t_s": _NUM,
+        "joint_state": _object({"position_rad": _NUMS, "velocity_rad_s": _NUMS, "torque_nm": _NUMS,
+                                "age_ticks": _NUMS, "force_n": _NUMS}),
+        "reference": _object({k: _NUMS for k in ref_keys}),
+        "command": _object({"requested_nm": _NUMS, "torque_nm": _NUMS, "clamped": _BOOLS}),
+        "controller": _object({n: _value_schema(internals[n]) for n in internal_names}),
+        "timing": _object({k: _NUM for k in TIMING_KEYS} | {"overrun": {"type": "boolean"}}),
     }
-    return {topic: (name, _schema(name, props)) for topic, (name, props) in specs.items()}
+    return "hil.Tick", orjson.dumps(_object(props, "hil.Tick"))
+
+
+EVENTS_SCHEMA = ("hil.Event", orjson.dumps(_object({"t_s": _NUM, "kind": {"type": "string"},
+                                                    "message": {"type": "string"}}, "hil.Event")))
 
 
 def tick_payloads(t_s: float, k: int, state, ref, requested, cmd, internals: dict, timing: dict,
                   internal_names: tuple[str, ...], ref_keys: tuple[str, str, str]):
-    """(topic, message) of one tick, in PER_TICK_TOPICS order."""
+    """(part, fields) of one tick, in PER_TICK_TOPICS order; the /tick message is
+    ``{"t_s": t_s, part[1:]: fields, ...}``."""
     p, v, a = ref_keys
-    return (("/joint_state", {"t_s": t_s, "position_rad": state.q, "velocity_rad_s": state.qd,
-                              "torque_nm": state.tau_meas, "age_ticks": state.age_ticks, "force_n": state.force_n}),
-            ("/reference", {"t_s": t_s, p: ref.q_d, v: ref.qd_d, a: ref.qdd_d}),
-            ("/command", {"t_s": t_s, "requested_nm": requested, "torque_nm": cmd.tau_nm, "clamped": cmd.clamped}),
-            ("/controller", {"t_s": t_s, **{n: internals[n] for n in internal_names}}),
-            ("/timing", {"t_s": t_s, "tick": k, **timing}))
+    return (("/joint_state", {"position_rad": state.q, "velocity_rad_s": state.qd, "torque_nm": state.tau_meas,
+                              "age_ticks": state.age_ticks, "force_n": state.force_n}),
+            ("/reference", {p: ref.q_d, v: ref.qd_d, a: ref.qdd_d}),
+            ("/command", {"requested_nm": requested, "torque_nm": cmd.tau_nm, "clamped": cmd.clamped}),
+            ("/controller", {n: internals[n] for n in internal_names}),
+            ("/timing", {"tick": k, **timing}))
+
+
+def tick_message(t_s: float, parts) -> dict:
+    """The /tick message of :func:`tick_payloads`' parts."""
+    msg = {"t_s": t_s}
+    for topic, fields in parts:
+        msg[topic[1:]] = fields
+    return msg
 
 
 def event_payload(t_s: float, kind: str, message: str) -> dict:
@@ -113,11 +144,9 @@ class McapLog:
         self._last_flush = time.monotonic()
         self.internals = controller_internals
         self._ref_keys = REFERENCE_KEYS[reference_space]
-        self._ch = {}
-        for topic, (name, schema) in channel_schemas(controller_internals, reference_space).items():
-            sid = self._w.register_schema(name=name, encoding="jsonschema", data=schema)
-            self._ch[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid,
-                                                       metadata={"joints": ",".join(joint_names)})
+        self._reference_space = reference_space
+        self._channel_metadata = {"joints": ",".join(joint_names)}
+        self._ch = {"/events": self._channel("/events", *EVENTS_SCHEMA)}
         self._w.add_metadata("hil.config", {"json": orjson.dumps(config).decode(),
                                             "joints": ",".join(joint_names)})
         self.ticks_written = 0
@@ -125,11 +154,19 @@ class McapLog:
         self.dropped_ticks = 0  # never: this writer blocks the caller instead
         self.events: list[tuple[float, str, str]] = []
 
+    def _channel(self, topic: str, schema_name: str, schema: bytes) -> int:
+        sid = self._w.register_schema(name=schema_name, encoding="jsonschema", data=schema)
+        return self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid,
+                                        metadata=self._channel_metadata)
+
     def tick(self, t_s: float, k: int, state, ref, requested, cmd, internals: dict, timing: dict) -> None:
-        for topic, payload in tick_payloads(t_s, k, state, ref, requested, cmd, internals, timing,
-                                            self.internals, self._ref_keys):
-            self._add(topic, t_s, payload)
-            self._columns.add(topic, payload)
+        if TICK_TOPIC not in self._ch:  # the first tick gives each internal its JSON type
+            self._ch[TICK_TOPIC] = self._channel(TICK_TOPIC, *tick_schema(internals, self.internals,
+                                                                          self._reference_space))
+        parts = tick_payloads(t_s, k, state, ref, requested, cmd, internals, timing, self.internals, self._ref_keys)
+        self._add(TICK_TOPIC, t_s, tick_message(t_s, parts))
+        for topic, fields in parts:
+            self._columns.add(topic, t_s, fields)
         self._columns.end_tick()
         if self._columns.ticks >= BLOCK_TICKS:
             self._write_block(t_s)

@@ -37,6 +37,7 @@ import struct
 import threading
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -68,7 +69,7 @@ class TickLayout:
     internal_scalars: tuple[str, ...]
     timing: tuple[str, ...]
 
-    @property
+    @cached_property
     def n_array_values(self) -> int:
         return sum(int(np.prod(shape)) for _, _, shape in self.arrays)
 
@@ -111,8 +112,8 @@ class RingLog:
     done by a forked writer process (started here, before any other thread exists).
 
     ``blocking``: wait for room when the ring is full (lockstep) instead of dropping
-    the tick (realtime). ``ring_slots`` slots of :data:`SLOT_BYTES`. Raises
-    :class:`LogWriterError` if the writer cannot open the log (or the live view).
+    the tick (realtime). ``ring_slots`` slots of :data:`SLOT_BYTES`. Raises OSError
+    (one line) if the writer cannot open the log or the live view.
     """
 
     def __init__(self, path: Path, config: dict, joint_names: list[str], controller_internals: tuple[str, ...],
@@ -153,9 +154,9 @@ class RingLog:
         self._poll = select.poll()
         self._poll.register(self.process.sentinel, select.POLLIN)
         reply = self._conn.recv() if self._conn.poll(30.0) else ("error", "the log writer did not start in 30 s")
-        if reply[0] != "ready":
+        if reply[0] != "ready":  # bad input (a path that cannot be written, a port in use), not a failure
             self.process.join(5.0)
-            raise LogWriterError(reply[1])
+            raise OSError(reply[1])
 
     # -- the loop's side ---------------------------------------------------
     def tick(self, t_s: float, k: int, state, ref, requested, cmd, internals: dict, timing: dict) -> None:
@@ -172,7 +173,7 @@ class RingLog:
             self._drop()
             return
         lay = self._layout
-        if self._slots_for(lay.record_bytes()) != 1:
+        if self._tick_slots != 1:
             self._put(_TICK, self._pack(t_s, k, state, ref, requested, cmd, internals, timing), tick=True)
             return
         if not self._take(1):
@@ -259,9 +260,10 @@ class RingLog:
                                          list(lay.internal_scalars), list(lay.timing)]), wait=True)
         n_arr = lay.n_array_values
         self._tick_bytes = lay.record_bytes()
+        self._tick_slots = self._slots_for(self._tick_bytes)
         self._scalar = struct.Struct("<" + "".join("d" if c == "f" else "q" if c == "i" else "?7x"
                                                    for _, c in lay.scalars))
-        if self._slots_for(self._tick_bytes) == 1:
+        if self._tick_slots == 1:
             if n_arr not in self._views_of:  # one view per slot of the arrays' part: the copy needs no slicing
                 self._views_of[n_arr] = [np.ndarray(n_arr, np.float64, self._mm, s * SLOT_BYTES + _HEAD.size)
                                          for s in range(self._n)]
@@ -426,6 +428,11 @@ class _RingReader:
                                      tuple(ia), tuple(isc), tuple(timing))
             self._scalar = struct.Struct("<" + "".join("d" if c == "f" else "q" if c == "i" else "?7x"
                                                        for _, c in self.layout.scalars))
+            self._slices, start = [], 0
+            for path, dtype, shape in self.layout.arrays:
+                end = start + int(np.prod(shape))
+                self._slices.append((path, start, end, shape, dtype))
+                start = end
         elif kind == _CLOSE:
             return False
         return True
@@ -433,12 +440,10 @@ class _RingReader:
     def _decode(self, data: bytes):
         lay = self.layout
         vec = np.frombuffer(data, np.float64, lay.n_array_values).copy()
-        values, offset = {}, 0
-        for path, dtype, shape in lay.arrays:
-            size = int(np.prod(shape))
-            part = vec[offset:offset + size].reshape(shape)
+        values = {}
+        for path, start, end, shape, dtype in self._slices:
+            part = vec[start:end].reshape(shape)
             values[path] = part if dtype == "<f8" else part.astype(dtype)
-            offset += size
         for (path, c), x in zip(lay.scalars, self._scalar.unpack_from(data, 8 * lay.n_array_values)):
             values[path] = float(x) if c == "f" else int(x) if c == "i" else bool(x)
         state = SimpleNamespace(**{n: values[f"state.{n}"] for n in _STATE})

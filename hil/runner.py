@@ -102,6 +102,12 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         raise ConfigError(f"{cfg.source}: loop.clock: lockstep needs a simulated plant ([plant] simulated = true)")
     if lockstep and cfg.plant.process:
         raise ConfigError(f"{cfg.source}: loop.clock: a plant process runs in real time, not in lockstep")
+    floor = None
+    if not lockstep and cfg.loop.floor_s > 0:
+        # This machine's own jitter under the loop's settings, before any driver or plant
+        # is opened (a plant process runs in real time: its arm would fall meanwhile).
+        with _realtime_process(cfg.loop, None):
+            floor = measure_floor(cfg.loop.floor_s, period)
     with contextlib.ExitStack() as stack:
         links, plant, plant_process = _open_wire(cfg, stack)
         if plant_hook is not None and plant is not None:
@@ -132,12 +138,11 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         stack.callback(clock.settle, 0.02)  # let the drivers take the stop frames
         result = LoopResult() if result is None else result
         stack.callback(_stop, arm, clock, log, cfg, result)
+        if floor is not None:
+            log.metadata("hil.timing_floor", {"duration_s": repr(cfg.loop.floor_s),
+                                              **{k: repr(float(v)) for k, v in floor.items()}})
         if not lockstep:
             stack.enter_context(_realtime_process(cfg.loop, log))
-            if cfg.loop.floor_s > 0:  # this machine's own jitter, under the same settings, just before the run
-                floor = measure_floor(cfg.loop.floor_s, period)
-                log.metadata("hil.timing_floor", {"duration_s": repr(cfg.loop.floor_s),
-                                                  **{k: repr(float(v)) for k, v in floor.items()}})
         wall0 = time.perf_counter()
         try:
             stack.enter_context(_stop_on_sigterm())  # from here on SIGTERM stops like Ctrl-C

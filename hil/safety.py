@@ -29,9 +29,16 @@ so the joint may approach a limit no faster than k_p times its distance from it
 and is pushed back in, with stiffness k_p k_v, once past it. It ramps the torque limits
 in over ``soft_start_s``, limits how fast each torque may change and clamps each
 torque to its joint's limit.
+
+Both run every tick, so each has a fast path for the common tick where nothing is
+wrong: a few comparisons on plain floats that, when they pass, prove the full
+per-joint search would find nothing (and make the same state updates), and fall
+back to that search, which alone writes every message, whenever anything is off
+or cannot be mirrored bit for bit (a tie with a clamp bound, a non-float64 array).
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,6 +91,10 @@ class SafeCommand:
 #: how far back inside a soft limit a joint must come before its next excursion is reported again
 SOFT_LIMIT_REARM_RAD = 0.02
 
+_F8 = np.dtype(np.float64)
+_BIG = sys.float_info.max  # an infinite limit in the fast check: finite readings pass, +-inf and NaN do not
+_INF = float("inf")
+
 
 class SafetyStop(Exception):
     """The safety layer stopped the run; ``str()`` says why, in one line."""
@@ -109,12 +120,61 @@ class SafetyLayer:
         self._tau_at_freeze = np.zeros(n)
         self._spring = np.zeros(n, dtype=bool) if limits.soft_k_position is None else \
             (np.asarray(limits.soft_k_position) > 0) & (np.asarray(limits.soft_k_velocity) > 0)
+        self._any_spring = bool(np.any(self._spring))
+        self._any_braking = False  # self._braking.any(), kept by _soft_bounds
+        self._shape = (n,)
+        self._fast = self._fast_limits(n)
+
+    def _fast_limits(self, n: int) -> bool:
+        """Plain-float copies of the limits for the fast paths; False (fast paths off) if some
+        limit is not what they can mirror exactly (float64 arrays of n, plain-number scalars)."""
+        lim = self.lim
+        arrays = (lim.torque_nm, lim.position_min_rad, lim.position_max_rad, lim.soft_min_rad, lim.soft_max_rad,
+                  lim.velocity_max_rad_s, self._trapezoid_ticks)
+        if not all(isinstance(a, np.ndarray) and a.dtype == _F8 and a.shape == (n,) for a in arrays):
+            return False
+        step = 0.0 if self.max_step_nm is None else self.max_step_nm
+        plain = (lim.dt_s, lim.encoder_jump_rad, lim.soft_start_s, step)
+        counts = (lim.max_stale_ticks, lim.frozen_feedback_ticks)
+        if (not all(isinstance(x, (float, int)) for x in plain)  # the same arithmetic as numpy's on float64
+                or not all(isinstance(x, (float, int, np.integer)) for x in counts) or lim.frozen_feedback_ticks < 0):
+            return False
+        lo, hi, v = lim.position_min_rad.tolist(), lim.position_max_rad.tolist(), lim.velocity_max_rad_s.tolist()
+        # check(): lo <= q <= hi and -vm <= q' <= vm, with an infinite limit replaced by the largest float
+        # so that passing also proves the reading finite
+        self._box = [(a if a > -_INF else -_BIG, b if b < _INF else _BIG, c if c < _INF else _BIG)
+                     for a, b, c in zip(lo, hi, v)]
+        self._vmax, self._trap = v, self._trapezoid_ticks.tolist()
+        self._soft = list(zip(lim.soft_min_rad.tolist(), lim.soft_max_rad.tolist()))
+        self._torque = lim.torque_nm.tolist()
+        self._out, self._clamped = [0.0] * n, [False] * n  # scratch of apply()'s fast path
+        return True
 
     def check(self, state: JointState) -> str | None:
         """Why the run must stop now, or None."""
-        lim = self.lim
         if state.faults:
             return state.faults[0]
+        if self._fast:
+            q, qd, age = state.q, state.qd, state.age_ticks
+            try:
+                plain = q.dtype is _F8 and qd.dtype is _F8 and q.shape == qd.shape == age.shape == self._shape
+            except AttributeError:
+                plain = False
+            if plain:
+                ql, vl, al = q.tolist(), qd.tolist(), age.tolist()
+                stale = self.lim.max_stale_ticks
+                for x, v, a, (lo, hi, vm) in zip(ql, vl, al, self._box):
+                    if not (a <= stale and lo <= x <= hi and -vm <= v <= vm):
+                        break
+                else:  # fresh enough, finite, inside the hard limits, within the velocity limits
+                    if self._prev is not None and self._encoders_fast(state, ql, vl, al):
+                        return None
+                    return self._check_encoders(state)
+        return self._find_problem(state)
+
+    def _find_problem(self, state: JointState) -> str | None:
+        """check()'s full search, joint by joint (after the drivers' faults)."""
+        lim = self.lim
         stale = np.flatnonzero(state.age_ticks > lim.max_stale_ticks)
         if stale.size:
             i = stale[0]
@@ -135,6 +195,31 @@ class SafetyLayer:
             i = fast[0]
             return f"joint {self.names[i]} at {qd[i]:.3f} rad/s, beyond its velocity limit {lim.velocity_max_rad_s[i]:g} rad/s"
         return self._check_encoders(state)
+
+    def _encoders_fast(self, state: JointState, ql: list, vl: list, al: list) -> bool:
+        """The common tick of :meth:`_check_encoders` in plain floats, the same arithmetic in the
+        same order: every joint fresh, no jump, none frozen. If so, makes the updates it would
+        make and returns True; otherwise changes nothing and returns False."""
+        if any(al):
+            return False
+        q0, qd0 = self._prev
+        dt, jump, frozen = self.lim.dt_s, self.lim.encoder_jump_rad, self.lim.frozen_feedback_ticks
+        for x, v, x0, v0, s, trap, vmax in zip(ql, vl, q0.tolist(), qd0.tolist(), self._since.tolist(),
+                                              self._trap, self._vmax):
+            s += 1
+            T = s * dt
+            if s <= trap:
+                if abs(x - (x0 + 0.5 * (v0 + v) * T)) > jump:
+                    return False
+            elif abs(x - x0) > jump + vmax * T:
+                return False
+            if frozen and x == x0 and v == v0:
+                return False
+        q0[:], qd0[:] = state.q, state.qd
+        self._since.fill(0)
+        if frozen:
+            self._frozen.fill(0)
+        return True
 
     def _check_encoders(self, state: JointState) -> str | None:
         lim = self.lim
@@ -191,6 +276,8 @@ class SafetyLayer:
 
     def apply(self, tau: np.ndarray, t_s: float = float("inf"), state: JointState | None = None) -> SafeCommand:
         """The torques to send at run time ``t_s`` [s] for the controller's ``tau``."""
+        if self._fast and (cmd := self._apply_fast(tau, t_s, state)) is not None:
+            return cmd
         lim = self.lim
         finite = np.isfinite(tau)
         safe = np.where(finite, tau, 0.0)
@@ -209,6 +296,77 @@ class SafetyLayer:
         safe = np.where(finite, safe, 0.0)
         self.last = safe
         return SafeCommand(safe, (safe != tau) | ~finite, not bool(finite.all()), events)
+
+    def _apply_fast(self, tau: np.ndarray, t_s: float, state: JointState | None) -> SafeCommand | None:
+        """apply() in plain floats for the common tick: every torque finite, no spring-damper
+        joint, none beyond (or still braking from) a soft limit, so the soft bounds are +-inf.
+        Each clamp is numpy's minimum/maximum, which returns one of its operands; a tie with a
+        bound (where numpy's choice shows only in the sign of a zero) or a non-finite bound
+        returns None, and apply() takes its full path."""
+        try:
+            if tau.dtype is not _F8 or tau.shape != self._shape:
+                return None
+        except AttributeError:
+            return None
+        if state is not None:
+            if self._any_spring or self._any_braking:
+                return None
+            q = state.q
+            try:
+                if q.dtype is not _F8 or q.shape != self._shape:
+                    return None
+            except AttributeError:
+                return None
+            for x, (lo, hi) in zip(q.tolist(), self._soft):
+                if not lo <= x <= hi:
+                    return None
+        lim, step = self.lim, self.max_step_nm
+        if not isinstance(t_s, (float, int)):
+            return None
+        ramp = lim.soft_start_s > 0.0 and t_s < lim.soft_start_s
+        r = t_s / lim.soft_start_s if ramp else 1.0
+        if step is not None:
+            last = self.last
+            try:
+                if last.dtype is not _F8 or last.shape != self._shape:
+                    return None
+            except AttributeError:
+                return None
+            last = last.tolist()
+        out, clamped = self._out, self._clamped
+        for i, (x, limit) in enumerate(zip(tau.tolist(), self._torque)):
+            if not -_INF < x < _INF:
+                return None
+            s = x
+            if step is not None:  # np.minimum(np.maximum(s, last - step), last + step)
+                lo, hi = last[i] - step, last[i] + step
+                if not s > lo:
+                    if s < lo:
+                        s = lo
+                    else:
+                        return None
+                if not s < hi:
+                    if s > hi:
+                        s = hi
+                    else:
+                        return None
+            if ramp:
+                limit = limit * r
+            if not s > -limit:
+                if s < -limit:
+                    s = -limit
+                else:
+                    return None
+            if not s < limit:
+                if s > limit:
+                    s = limit
+                else:
+                    return None
+            if not -_INF < s < _INF:
+                return None
+            out[i], clamped[i] = s, s != x
+        self.last = safe = np.array(out)
+        return SafeCommand(safe, np.array(clamped, dtype=bool), False, ())
 
     def _soft_bounds(self, state: JointState) -> tuple[np.ndarray, np.ndarray, tuple]:
         """The torque bounds of the soft limits [N·m] and the soft_limit events: beyond a soft
@@ -234,6 +392,7 @@ class SafetyLayer:
         entered = np.flatnonzero(beyond & ~self._braking)
         well_inside = (q < lim.soft_max_rad - SOFT_LIMIT_REARM_RAD) & (q > lim.soft_min_rad + SOFT_LIMIT_REARM_RAD)
         self._braking = beyond | (self._braking & ~well_inside)
+        self._any_braking = bool(self._braking.any())
         events = tuple(("soft_limit", f"joint {self.names[i]} at {q[i]:.4f} rad passed its soft limit "
                                       f"[{lim.soft_min_rad[i]:g}, {lim.soft_max_rad[i]:g}] rad: "
                                       f"{'held by its spring-damper bounds' if spring[i] else 'braking'}")

@@ -55,6 +55,7 @@ class Step(Trajectory):
 class OneMinusCos(Trajectory):
     def __init__(self, offset_rad: np.ndarray, amplitude_rad: np.ndarray, frequency_hz: np.ndarray):
         self.offset, self.A, self.w = offset_rad, amplitude_rad, 2.0 * math.pi * frequency_hz
+        self._Aw, self._Aw2 = self.A * self.w, self.A * self.w**2  # the per-tick products' constant factors
 
     @classmethod
     def parse(cls, t: Table, n: int) -> OneMinusCos:
@@ -63,13 +64,14 @@ class OneMinusCos(Trajectory):
 
     def sample(self, t_s: float) -> Reference:
         wt = self.w * t_s
-        return Reference(self.offset + self.A * (1.0 - np.cos(wt)), self.A * self.w * np.sin(wt),
-                         self.A * self.w**2 * np.cos(wt))
+        c = np.cos(wt)
+        return Reference(self.offset + self.A * (1.0 - c), self._Aw * np.sin(wt), self._Aw2 * c)
 
 
 class Sine(Trajectory):
     def __init__(self, offset_rad, amplitude_rad, frequency_hz, phase_rad):
         self.offset, self.A, self.w, self.phase = offset_rad, amplitude_rad, 2.0 * math.pi * frequency_hz, phase_rad
+        self._Aw, self._nAw2 = self.A * self.w, -self.A * self.w**2  # the per-tick products' constant factors
 
     @classmethod
     def parse(cls, t: Table, n: int) -> Sine:
@@ -78,8 +80,8 @@ class Sine(Trajectory):
 
     def sample(self, t_s: float) -> Reference:
         arg = self.w * t_s + self.phase
-        return Reference(self.offset + self.A * np.sin(arg), self.A * self.w * np.cos(arg),
-                         -self.A * self.w**2 * np.sin(arg))
+        s = np.sin(arg)
+        return Reference(self.offset + self.A * s, self._Aw * np.cos(arg), self._nAw2 * s)
 
 
 class MinJerk(Trajectory):

@@ -20,3 +20,11 @@ def links():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def tick_bytes(path) -> list[bytes]:
+    """Each /tick message of a log, byte for byte up to its ``timing`` part (last in the
+    message): the wall-clock stage times are the one thing two lockstep runs may differ in."""
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        return [m.data.split(b',"timing":')[0] for _, _, m in make_reader(f).iter_messages(topics=["/tick"])]

@@ -98,3 +98,22 @@ def test_socketcan_vcan_closed_loop(tmp_path):
                            "loop.duration_s=1.5", "safety.stale_feedback_s=0.5"])
     result = run(cfg, tmp_path / "v.mcap")
     assert result.loop.ticks == 1500
+
+
+def test_commands_failing_on_three_ticks_in_a_row_stop_the_run_with_or_without_sensors():
+    """Each tick sends its commands, then asks the sensors for a reading; the request
+    (or its absence) must not hide failed command sends from the failed-tick count."""
+    import can
+    from firmware_bridge.joint_bus import JointBus
+    from firmware_bridge.link import BusFault
+    from firmware_bridge.protocols.force_sensor import ForceSensor
+    from firmware_bridge.protocols.mit import MOTOR_MODELS, MitDriver
+    for sensors in ([], [ForceSensor(0x30, 0x31)]):
+        bus = can.Bus(interface="inproc", channel=f"dead-{len(sensors)}")
+        link = JointBus(bus, [MitDriver(1, MOTOR_MODELS["AK70-10"])], sensors)
+        bus.shutdown()  # an unplugged adapter: every send raises CanOperationError
+        for tick in range(2):
+            link.command([0.0])
+            link.request_sensors()
+        with pytest.raises(BusFault, match="sends failed on 3 ticks in a row"):
+            link.command([0.0])

@@ -10,7 +10,7 @@ from hil.analysis import analyze, read_log, settling_time
 from hil.config import load_config
 from hil.runner import run
 
-from conftest import CONFIGS, ROOT
+from conftest import CONFIGS, ROOT, tick_bytes
 
 
 # Realtime tests share a loaded CI machine with the simulated plant; the stale-feedback
@@ -155,13 +155,8 @@ def test_a_run_is_reproduced_from_its_log_alone(tmp_path, config):
     r = _hil("run", str(tmp_path / "again.toml"), "--out", str(second), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
 
-    def payloads(path):
-        with open(path, "rb") as f:
-            return [m.data for _, _, m in make_reader(f).iter_messages(
-                topics=["/joint_state", "/reference", "/command", "/controller"])]
-
-    assert len(payloads(first)) == 4 * 500  # 0.5 s at 1 kHz on four per-tick channels
-    assert payloads(first) == payloads(second)
+    assert len(tick_bytes(first)) == 500  # 0.5 s at 1 kHz
+    assert tick_bytes(first) == tick_bytes(second)
 
 
 def test_export_csv_has_a_row_per_tick_and_a_column_per_signal(tmp_path):

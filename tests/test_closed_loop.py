@@ -8,10 +8,10 @@ from mcap.reader import make_reader
 
 from hil.analysis import analyze, read_log
 from hil.config import load_config
-from hil.log import PER_TICK_TOPICS
+from hil.log import TICK_TOPIC
 from hil.runner import run
 
-from conftest import CONFIGS
+from conftest import CONFIGS, tick_bytes
 
 
 def _run(tmp_path, name="run", overrides=(), config="two_link_pd.toml"):
@@ -44,18 +44,12 @@ def test_pd_without_gravity_compensation_keeps_a_steady_offset(tmp_path):
     assert final_err[0] < -0.02
 
 
-def _payloads(path, topics):
-    with open(path, "rb") as f:
-        return [(c.topic, m.data) for _, c, m in make_reader(f).iter_messages(topics=list(topics))]
-
-
 def test_lockstep_runs_are_identical(tmp_path):
     a = _run(tmp_path, "a", ["loop.duration_s=1.5"])
     b = _run(tmp_path, "b", ["loop.duration_s=1.5"])
-    topics = ("/joint_state", "/reference", "/command", "/controller")
-    pa, pb = _payloads(a.log_path, topics), _payloads(b.log_path, topics)
-    assert len(pa) == 4 * 1500
-    assert pa == pb  # byte for byte; only /timing (wall-clock) differs
+    pa, pb = tick_bytes(a.log_path), tick_bytes(b.log_path)
+    assert len(pa) == 1500
+    assert pa == pb  # byte for byte; only the wall-clock stage times differ
 
 
 def test_two_second_run_logs_every_tick_on_every_channel(tmp_path):
@@ -64,9 +58,8 @@ def test_two_second_run_logs_every_tick_on_every_channel(tmp_path):
         reader = make_reader(f)
         summary = reader.get_summary()
         counts = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
-        ticks = [orjson.loads(m.data)["tick"] for _, _, m in reader.iter_messages(topics=["/timing"])]
-    for topic in PER_TICK_TOPICS:
-        assert counts[topic] == 2000, topic
+        ticks = [orjson.loads(m.data)["timing"]["tick"] for _, _, m in reader.iter_messages(topics=[TICK_TOPIC])]
+    assert counts[TICK_TOPIC] == 2000
     assert ticks == list(range(2000))
     m = analyze(res.log_path)
     assert m["ticks"] == 2000 and m["duration_s"] == 2.0

@@ -23,13 +23,13 @@ import pytest
 
 from hil.controllers import CONTROLLERS
 from hil.live import LiveTee, LiveView, LiveViewError
-from hil.log import PER_TICK_TOPICS, McapLog, channel_schemas
+from hil.log import EVENTS_SCHEMA, TICK_TOPIC, McapLog, tick_schema
 from hil.safety import SafeCommand
 from hil.signals import JointState, Reference
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYOUT = ROOT / "configs" / "foxglove" / "hil_layout.json"
-TOPICS = {*PER_TICK_TOPICS, "/events"}
+TOPICS = {TICK_TOPIC, "/events"}
 JOINTS = ["shoulder", "elbow"]
 INTERNALS = CONTROLLERS["slotine_li"].internals  # ("S", "a_hat", "V")
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -132,6 +132,21 @@ def one_tick(k: int, n: int = 2):
     return (k * 1e-3, k, state, ref, np.full(n, 0.3), cmd, internals, timing)
 
 
+def schemas(internals=None, names=INTERNALS) -> dict[str, dict]:
+    """topic -> the JSON Schema the log and the view write (the /tick one from a tick's internals)."""
+    return {TICK_TOPIC: json.loads(tick_schema(internals or one_tick(0)[6], names, "joint")[1]),
+            "/events": json.loads(EVENTS_SCHEMA[1])}
+
+
+def advertise_tick(view) -> None:
+    """/tick is advertised with the first tick (its schema needs the internals' types): feed one."""
+    view.tick(*one_tick(0))
+    deadline = time.monotonic() + 5
+    while TICK_TOPIC not in view._ch:
+        assert time.monotonic() < deadline, "the first tick never reached the publisher"
+        time.sleep(0.005)
+
+
 @pytest.fixture
 def live():
     views = []
@@ -157,7 +172,7 @@ def per_call_us(fn, n: int) -> np.ndarray:
 
 
 # -- the layout ----------------------------------------------------------------
-PATH = re.compile(r"^(?P<topic>/[A-Za-z0-9_/]+?)(?:\.(?P<field>[A-Za-z_][A-Za-z0-9_]*)(?:\[(?P<index>\d+)\])?)?$")
+PATH = re.compile(r"^(?P<topic>/[A-Za-z0-9_/]+?)(?:\.(?P<field>[A-Za-z_][A-Za-z0-9_.]*?)(?:\[(?P<index>\d+)\])?)?$")
 
 
 def layout_paths(layout: dict) -> list[str]:
@@ -194,19 +209,22 @@ def test_layout_is_a_foxglove_layout_whose_paths_are_all_logged_fields():
             assert set(series) <= series_keys[kind], panel_id
 
     paths = layout_paths(layout)
-    for want in ("/joint_state.position_rad[0]", "/reference.position_rad[0]", "/joint_state.position_rad[1]",
-                 "/reference.position_rad[1]", "/command.torque_nm[0]", "/command.requested_nm[1]",
-                 "/timing.lateness_us", "/timing.compute_us", "/controller.V", "/events"):
+    for want in ("/tick.joint_state.position_rad[0]", "/tick.reference.position_rad[0]",
+                 "/tick.joint_state.position_rad[1]", "/tick.reference.position_rad[1]", "/tick.command.torque_nm[0]",
+                 "/tick.command.requested_nm[1]", "/tick.timing.lateness_us", "/tick.timing.compute_us",
+                 "/tick.controller.V", "/events"):
         assert want in paths
-    schemas = {topic: json.loads(schema) for topic, (_, schema) in channel_schemas(INTERNALS, "joint").items()}
+    written = schemas()
     for path in paths:
         m = PATH.match(path)
         assert m, f"not a topic.field[i] path: {path}"
-        assert m["topic"] in schemas, f"{path}: the log writes no topic {m['topic']}"
+        assert m["topic"] in written, f"{path}: the log writes no topic {m['topic']}"
         if m["field"] is None:
             continue
-        prop = schemas[m["topic"]]["properties"].get(m["field"])
-        assert prop is not None, f"{path}: {m['topic']} has no field {m['field']}"
+        prop = written[m["topic"]]
+        for name in m["field"].split("."):
+            prop = prop.get("properties", {}).get(name)
+            assert prop is not None, f"{path}: {m['topic']} has no field {m['field']}"
         types = prop["type"] if isinstance(prop["type"], list) else [prop["type"]]
         if m["index"] is not None:
             assert "array" in types and int(m["index"]) < len(JOINTS), path
@@ -215,25 +233,36 @@ def test_layout_is_a_foxglove_layout_whose_paths_are_all_logged_fields():
 
 
 def test_layout_check_catches_a_field_the_log_does_not_write():
-    schemas = {topic: json.loads(schema) for topic, (_, schema) in channel_schemas(INTERNALS, "joint").items()}
-    assert "position_rad" in schemas["/joint_state"]["properties"]
-    assert "position_deg" not in schemas["/joint_state"]["properties"]
-    assert "V" not in json.loads(channel_schemas(CONTROLLERS["pd"].internals, "joint")["/controller"][1])["properties"]
+    tick = schemas()[TICK_TOPIC]["properties"]
+    assert "position_rad" in tick["joint_state"]["properties"]
+    assert "position_deg" not in tick["joint_state"]["properties"]
+    pd = schemas({"tau_g": np.zeros(2)}, CONTROLLERS["pd"].internals)[TICK_TOPIC]["properties"]
+    assert "V" not in pd["controller"]["properties"]
+
+
+def test_each_controller_internal_has_one_concrete_json_type():
+    """Foxglove's schema parser refuses a union like ["number", "array"]: a scalar is a
+    number, a vector an array of numbers, as the first tick shows them."""
+    controller = schemas()[TICK_TOPIC]["properties"]["controller"]["properties"]
+    assert controller == {"S": {"type": "array", "items": {"type": "number"}},
+                          "a_hat": {"type": "array", "items": {"type": "number"}}, "V": {"type": "number"}}
 
 
 # -- the server ------------------------------------------------------------------
-def test_advertises_the_six_topics_with_the_logs_json_schemas_and_no_capability(live):
+def test_advertises_the_logs_two_topics_with_its_json_schemas_and_no_capability(live):
     view = live()
+    advertise_tick(view)
     client = WsClient("127.0.0.1", view.port)
     try:
         assert f"sec-websocket-protocol: {SUBPROTOCOL}" in client.response.lower()
         info, channels = client.handshake()
         assert info["capabilities"] == []  # no clientPublish, services, parameters: nothing can be commanded
         assert set(channels) == TOPICS
-        for topic, (name, schema) in channel_schemas(INTERNALS, "joint").items():
+        for topic, schema in schemas().items():
             ch = channels[topic]
+            name = "hil.Tick" if topic == TICK_TOPIC else "hil.Event"
             assert (ch["encoding"], ch["schemaEncoding"], ch["schemaName"]) == ("json", "jsonschema", name)
-            assert json.loads(ch["schema"]) == json.loads(schema)
+            assert json.loads(ch["schema"]) == schema
         # a client asking to publish is refused (the server has no clientPublish capability)
         client.send_json({"op": "advertise", "channels": [{"id": 1, "topic": "/command", "encoding": "json",
                                                           "schemaName": "hil.Command"}]})
@@ -245,13 +274,14 @@ def test_advertises_the_six_topics_with_the_logs_json_schemas_and_no_capability(
 
 def test_a_subscriber_receives_the_fed_positions(live):
     view = live(rate_hz=None)
+    advertise_tick(view)
     client = WsClient("127.0.0.1", view.port)
     try:
         _, channels = client.handshake()
-        client.send_json({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/joint_state"]["id"]},
+        client.send_json({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels[TICK_TOPIC]["id"]},
                                                                {"id": 8, "channelId": channels["/events"]["id"]}]})
         deadline = time.monotonic() + 5
-        while not view._ch["/joint_state"].has_sinks() or not view._ch["/events"].has_sinks():
+        while not view._ch[TICK_TOPIC].has_sinks() or not view._ch["/events"].has_sinks():
             assert time.monotonic() < deadline, "the subscription never reached the server"
             time.sleep(0.005)
         fed = [one_tick(k) for k in range(1, 21)]
@@ -270,10 +300,10 @@ def test_a_subscriber_receives_the_fed_positions(live):
             assert sub_id == 7  # only what was subscribed to is sent
             assert log_time == view.start_ns + round(msg["t_s"] * 1e9)
             got.append(msg)
-        assert [m["position_rad"] for m in got] == [item[2].q.tolist() for item in fed]
+        assert [m["joint_state"]["position_rad"] for m in got] == [item[2].q.tolist() for item in fed]
         assert [m["t_s"] for m in got] == [item[0] for item in fed]
         assert events == [{"t_s": 0.02, "kind": "safety_stop", "message": "joint 1: velocity limit"}]
-        assert view.dropped_ticks == 0 and view.ticks_published == len(fed)
+        assert view.dropped_ticks == 0 and view.ticks_published == len(fed)  # (tick 0 went before the subscription)
     finally:
         client.close()
 
@@ -359,6 +389,7 @@ def test_tick_never_waits_for_a_stalled_publisher(live, monkeypatch):
 
 def test_a_client_that_never_reads_does_not_slow_tick(live):
     view = live(rate_hz=None, backlog=64)
+    advertise_tick(view)
     slow = WsClient("127.0.0.1", view.port)
     slow.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     _, channels = slow.handshake()
@@ -372,7 +403,7 @@ def test_a_client_that_never_reads_does_not_slow_tick(live):
     try:
         costs = per_call_us(lambda i: view.tick(*items[i % 100]), 20000)  # never read by `slow`
         assert np.percentile(costs, 99) < 200, f"p99 {np.percentile(costs, 99):.1f} µs"
-        assert view.ticks_queued + view.dropped_ticks == 20000
+        assert view.ticks_queued + view.dropped_ticks == 20001  # with advertise_tick's
         deadline = time.monotonic() + 10
         while view._queue:  # the publisher is not stuck behind the client that does not read
             assert time.monotonic() < deadline, "the publisher thread blocked on a slow client"
@@ -447,4 +478,4 @@ def test_the_tee_feeds_the_log_and_the_view(live, tmp_path):
     log.close()
     with open(tmp_path / "run.mcap", "rb") as f:
         topics = [c.topic for _, c, _ in make_reader(f).iter_messages()]
-    assert topics.count("/joint_state") == 3 and topics.count("/events") == 1
+    assert topics.count(TICK_TOPIC) == 3 and topics.count("/events") == 1

@@ -17,7 +17,7 @@ from hil.runner import run
 from hil.safety import SafeCommand
 from hil.signals import JointState, Reference
 
-from conftest import CONFIGS
+from conftest import CONFIGS, tick_bytes
 
 JOINTS = ["shoulder", "elbow"]
 START_NS = 1_700_000_000_000_000_000
@@ -181,12 +181,10 @@ def test_lockstep_runs_through_either_writer_log_the_same_messages(tmp_path, con
         logs[name] = _channels(res.log_path)[0]
     ticks = 1200 if config.startswith("two") else 150
     for name, channels in logs.items():
-        for topic in ("/joint_state", "/reference", "/command", "/controller", "/timing"):
-            assert len(channels[topic]) == ticks, (name, topic)
+        assert len(channels["/tick"]) == ticks, name
     for name in ("b", "inline"):
-        for topic in logs["a"]:
-            if topic != "/timing":
-                assert logs[name][topic] == logs["a"][topic], (name, topic)
+        assert logs[name]["/events"] == logs["a"]["/events"], name
+        assert tick_bytes(tmp_path / f"{name}.mcap") == tick_bytes(tmp_path / "a.mcap"), name
 
 
 def test_a_cpu_the_process_cannot_use_is_refused_in_one_line(tmp_path):

@@ -51,10 +51,11 @@ class DamiaoDriver(MitDriver):
         if (msg.arbitration_id != self.master_id or msg.is_extended_id or msg.is_error_frame
                 or msg.is_remote_frame):
             return None
-        decoded = unpack_dm_reply(msg.data, self.limits)
-        if decoded is None or decoded[0] != self.can_id & 0xF:
+        # unpack_dm_reply(msg.data, self.limits), another driver's reply turned away before decoding
+        data = msg.data
+        if len(data) != 8 or (data[0] & 0xF) != (self.can_id & 0xF):
             return None
-        return decoded[1]
+        return Feedback(*self._unpack_state(data), float(data[6]), data[0] >> 4)
 
     def fault(self, fb: Feedback) -> str | None:
         name = DM_FAULTS.get(fb.error_code)

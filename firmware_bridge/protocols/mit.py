@@ -211,6 +211,25 @@ class MitDriver(MotorDriver):
         self.error_names = dict(error_names or {})
         self.reply_ids = frozenset({master_id})
         self.command_ids = frozenset({can_id})
+        self._scales_of: MitLimits | None = None  # the limits self._scales was worked out for
+
+    def _codec(self) -> tuple:
+        """The per-tick codec's constants for ``self.limits`` (worked out again if it is replaced):
+        the torque command's bytes before t_ff, and each field's (x_min, x_max - x_min). The hot
+        paths then do float_to_uint's and uint_to_float's arithmetic in the same order, so the
+        bytes and floats are theirs exactly."""
+        lim = self.limits
+        if self._scales_of is not lim:
+            p = float_to_uint(0.0, -lim.p_max, lim.p_max, 16)
+            v = float_to_uint(0.0, -lim.v_max, lim.v_max, 12)
+            kp = float_to_uint(0.0, 0.0, lim.kp_max, 12)
+            kd = float_to_uint(0.0, 0.0, lim.kd_max, 12)
+            head = bytes((p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (kp >> 8), kp & 0xFF, kd >> 4))
+            special = p == 0xFFFF and v == kp == kd == 0xFFF  # pack_command's guard against a special frame
+            self._scales = (head, (kd & 0xF) << 4, special, -lim.t_max, lim.t_max, lim.t_max - -lim.t_max,
+                            -lim.p_max, lim.p_max - -lim.p_max, -lim.v_max, lim.v_max - -lim.v_max)
+            self._scales_of = lim
+        return self._scales
 
     @classmethod
     def parse_params(cls, t) -> MitParams:
@@ -234,8 +253,14 @@ class MitDriver(MotorDriver):
 
     def command(self, torque_nm: float) -> can.Message:
         # Pure torque mode: kp = kd = 0, so the driver applies t_ff only. NaN/Inf: 0 (as the ODrive codec).
+        # pack_command(MitCommand(0.0, 0.0, 0.0, 0.0, torque_nm), self.limits), its fixed fields precomputed.
         torque_nm = torque_nm if math.isfinite(torque_nm) else 0.0
-        return self._frame(pack_command(MitCommand(0.0, 0.0, 0.0, 0.0, torque_nm), self.limits))
+        head, kd_low, special, t_min, t_max, t_span = self._codec()[:6]
+        t = int((min(max(torque_nm, t_min), t_max) - t_min) * 4095 / t_span)  # float_to_uint(.., 12)
+        if special and t >= 0xFFC:
+            t = 0xFFB
+        return can.Message(arbitration_id=self.can_id, data=head + bytes((kd_low | (t >> 8), t & 0xFF)),
+                           is_extended_id=False)
 
     def damping(self, kd_nm_s_rad: float) -> list[can.Message]:
         # kp = 0, v_des = 0: the driver's inner loop applies kd (0 - v).
@@ -245,10 +270,21 @@ class MitDriver(MotorDriver):
         if (msg.arbitration_id != self.master_id or msg.is_extended_id or msg.is_error_frame
                 or msg.is_remote_frame):
             return None
-        decoded = unpack_reply(msg.data, self.limits)
-        if decoded is None or decoded[0] != self.can_id:
+        # unpack_reply(msg.data, self.limits), another driver's reply turned away before decoding
+        data = msg.data
+        n = len(data)
+        if (n != 8 and n != 6) or data[0] != self.can_id:
             return None
-        return decoded[1]
+        p, v, t = self._unpack_state(data)
+        return Feedback(p, v, t, float(data[6]), data[7]) if n == 8 else Feedback(p, v, t, None, 0)
+
+    def _unpack_state(self, data) -> tuple[float, float, float]:
+        """unpack_state(data[1:6], self.limits), without the slice."""
+        _, _, _, t_min, _, t_span, p_min, p_span, v_min, v_span = self._codec()
+        p = (data[1] << 8) | data[2]
+        v = (data[3] << 4) | (data[4] >> 4)
+        t = ((data[4] & 0xF) << 8) | data[5]
+        return p * p_span / 65535 + p_min, v * v_span / 4095 + v_min, t * t_span / 4095 + t_min
 
     def fault(self, fb: Feedback) -> str | None:
         # AK firmware's error byte: 0 is no fault; the meaning of the others varies with

@@ -74,8 +74,11 @@ def pack_heartbeat(axis_error: int, axis_state: int, procedure_result: int = 0, 
     return struct.pack("<IBBB", axis_error & 0xFFFFFFFF, axis_state, procedure_result, trajectory_done) + b"\x00"
 
 
+_FLOATS, _FLOAT, _HEARTBEAT = struct.Struct("<ff"), struct.Struct("<f"), struct.Struct("<IB")
+
+
 def pack_floats(a: float, b: float = 0.0) -> bytes:
-    return struct.pack("<ff", a, b)
+    return _FLOATS.pack(a, b)
 
 
 def pack_u32s(a: int, b: int = 0) -> bytes:
@@ -160,27 +163,29 @@ class ODriveDriver(MotorDriver):
                 self._frame(SET_INPUT_VEL, pack_floats(0.0, 0.0))]
 
     def command(self, torque_nm: float) -> can.Message:
-        tau = min(max(torque_nm, -self.params.t_max), self.params.t_max) if math.isfinite(torque_nm) else 0.0
-        return self._frame(SET_INPUT_TORQUE, pack_floats(tau / self.params.gear_ratio))
+        params = self.params
+        tau = min(max(torque_nm, -params.t_max), params.t_max) if math.isfinite(torque_nm) else 0.0
+        return can.Message(arbitration_id=(self.node_id << 5) | SET_INPUT_TORQUE,
+                           data=_FLOATS.pack(tau / params.gear_ratio, 0.0), is_extended_id=False)
 
     def parse(self, msg: can.Message):
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.arbitration_id >> 5 != self.node_id:
             return None
         cmd, data = msg.arbitration_id & 0x1F, bytes(msg.data)
         if cmd == HEARTBEAT and len(data) == 8:
-            self.axis_error, self.axis_state = struct.unpack_from("<IB", data)
+            self.axis_error, self.axis_state = _HEARTBEAT.unpack_from(data)
             if self._enabled:
                 self._heartbeats_since_enable += 1
                 self._reached_closed_loop |= self.axis_state == CLOSED_LOOP_CONTROL
             return NO_STATE
         if cmd == TORQUES and len(data) == 8:
-            estimate = struct.unpack_from("<f", data, 4)[0]
+            estimate = _FLOAT.unpack_from(data, 4)[0]
             if not math.isfinite(estimate):
                 return None
             self.torque_estimate_nm = estimate * self.params.gear_ratio
             return NO_STATE
         if cmd == ENCODER_ESTIMATES and len(data) == 8:
-            pos, vel = struct.unpack("<ff", data)
+            pos, vel = _FLOATS.unpack(data)
             if not (math.isfinite(pos) and math.isfinite(vel)):
                 return None
             n = self.params.gear_ratio

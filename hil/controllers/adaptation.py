@@ -56,6 +56,7 @@ class Adaptation:
         self.P, self.a_hat0, self.robust, self.dt = P, a_hat0, robust, dt
         self.a_hat = robust.project(a_hat0.copy())
         self.boost_ticks = 0
+        self._minus_P, self._minus_P_of = -P, P  # -P, and the P it was taken of
 
     def notify(self, kind: str) -> None:
         if kind in PAYLOAD_EVENTS and self.robust.restart_s > 0:
@@ -63,7 +64,12 @@ class Adaptation:
 
     def step(self, YtS: np.ndarray) -> None:
         """Advance a_hat by one tick given Y^T S (joint space) or its task-space equivalent."""
-        P = self.P * (self.robust.restart_gain if self.boost_ticks > 0 else 1.0)
+        if self.boost_ticks > 0:
+            minus_P = -(self.P * self.robust.restart_gain)
+        else:  # -(P * 1.0) is -P, to the bit: negated once while P stays the same array
+            if self._minus_P_of is not self.P:
+                self._minus_P, self._minus_P_of = -self.P, self.P
+            minus_P = self._minus_P
         self.boost_ticks = max(0, self.boost_ticks - 1)
-        a_dot = -P * (YtS + self.robust.sigma * (self.a_hat - self.a_hat0))
+        a_dot = minus_P * (YtS + self.robust.sigma * (self.a_hat - self.a_hat0))
         self.a_hat = self.robust.project(self.a_hat + self.dt * a_dot)

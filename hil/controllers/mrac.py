@@ -180,23 +180,31 @@ class MRAC(Controller):
         self.model = ctx.model
         self.cols = params.columns
         self.iu = _upper(ctx.n)
+        # Per-tick index work done once: M_hat[i, j] = m_hat[k] with k the place of (min, max) in iu;
+        # the entries of iu on the diagonal; Phi's columns as an index array
+        k_of = np.zeros((ctx.n, ctx.n), dtype=np.intp)
+        k_of[self.iu] = np.arange(len(self.iu[0]))
+        self._sym = k_of + np.triu(k_of, 1).T
+        self._diag_k = np.flatnonzero(self.iu[0] == self.iu[1])
+        self._cols = np.asarray(self.cols, dtype=np.intp)
+        self._zero = np.zeros(ctx.n)
         self.m_hat = params.m_hat0.copy()
         self.n_hat = params.n_hat0.copy()
         self.z = np.zeros(ctx.n)  # int (r - x_p) dt, including this tick
         self.x_m = self.v_m = None  # the reference model starts where the plant starts
 
     def M_hat(self) -> np.ndarray:
-        M = np.zeros((self.n, self.n))
-        M[self.iu] = self.m_hat
-        return M + np.triu(M, 1).T
+        # The symmetric matrix of the upper triangle m_hat; "+ 0.0" as the sum of the triangle and its
+        # transpose (every entry was m + 0.0 or 0.0 + m: a -0.0 comes out +0.0), so the bits are the same.
+        return self.m_hat[self._sym] + 0.0
 
     def Phi(self, x_p: np.ndarray, x_v: np.ndarray) -> np.ndarray:
         if self.p.phi == "regressor":  # N = C(x_p, x_v) x_v + g(x_p) [+ D x_v] = Phi n
-            return self.model.regressor(x_p, x_v, x_v, np.zeros(self.n), self.p.friction)[:, self.cols]
-        cols = [self.model.gravity_regressor(x_p)[:, self.cols]]
+            return self.model.regressor(x_p, x_v, x_v, self._zero, self.p.friction)[:, self._cols]
+        cols = [self.model.gravity_regressor(x_p)[:, self._cols]]
         if self.n == 2:  # eq. 51: N = n12 [2 x_v1 x_v2 + x_v2^2, -x_v1^2]
             cols.append(np.array([[2.0 * x_v[0] * x_v[1] + x_v[1] ** 2], [-x_v[0] ** 2]]))
-        return np.hstack(cols)
+        return np.concatenate(cols, axis=1)  # np.hstack of 2-D blocks, without its wrapper
 
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
         p, x_p, x_v, dt = self.p, state.q, state.qd, self.dt
@@ -208,12 +216,16 @@ class MRAC(Controller):
         e, e_dot = x_p - self.x_m, x_v - self.v_m
         y = p.C_p * e + p.C_v * e_dot
         Phi = self.Phi(x_p, x_v)
-        tau = self.M_hat() @ u + Phi @ self.n_hat - p.F_p * e - p.F_v * e_dot  # eq. 46
+        # x.dot(y) is x @ y (the same BLAS call, the same bits) without the matmul ufunc's dispatch
+        tau = self.M_hat().dot(u) + Phi.dot(self.n_hat) - p.F_p * e - p.F_v * e_dot  # eq. 46
         out = {"x_m": self.x_m, "e": e, "y": y, "u": u, "m_hat": self.m_hat, "n_hat": self.n_hat}
         # adaptation (eq. 55-57), reference model x_m'' = u (exact for u held over dt), integrator
-        yu = np.outer(y, u)
-        self.m_hat = self.m_hat - dt * p.k_M * (yu + yu.T - np.diag(np.diag(yu)))[self.iu]
-        self.n_hat = self.n_hat - dt * p.k_N * (Phi.T @ y)
+        yu = np.multiply.outer(y, u)  # np.outer
+        # (yu + yu^T - diag(yu))[iu]: off the diagonal x - 0.0 is x, so only the diagonal's entries subtract
+        g = (yu + yu.T)[self.iu]
+        g[self._diag_k] -= yu.diagonal()
+        self.m_hat = self.m_hat - dt * p.k_M * g
+        self.n_hat = self.n_hat - dt * p.k_N * Phi.T.dot(y)
         self.x_m = self.x_m + dt * self.v_m + 0.5 * dt * dt * u
         self.v_m = self.v_m + dt * u
         return ControlOutput(tau, out)

@@ -38,10 +38,11 @@ class PD(Controller):
         self.p = params
         self.model = ctx.model if params.gravity_compensation else None
         self._zero = np.zeros(ctx.n)
+        self._minus_K_P = -params.K_P  # -K_P q~: the same product, the negation once
 
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
         q_tilde = state.q - ref.q_d
         q_tilde_dot = state.qd - ref.qd_d
         g = self.model.gravity_torque(state.q) if self.model is not None else self._zero
-        tau = -self.p.K_P * q_tilde - self.p.K_D * q_tilde_dot + g  # eq. 5 (+ g)
+        tau = self._minus_K_P * q_tilde - self.p.K_D * q_tilde_dot + g  # eq. 5 (+ g)
         return ControlOutput(tau, {"tau_g": g})

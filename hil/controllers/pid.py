@@ -44,16 +44,19 @@ class PID(Controller):
         self.integral = np.zeros(ctx.n)  # rad·s
         with np.errstate(divide="ignore"):
             self.integral_bound = np.where(params.K_I > 0, params.i_limit_nm / params.K_I, np.inf)
+        self._minus_bound = -self.integral_bound
 
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
         p = self.p
         e = ref.q_d - state.q
         e_dot = ref.qd_d - state.qd
-        candidate = np.clip(self.integral + e * self.dt, -self.integral_bound, self.integral_bound)
-        tau = p.K_P * e + p.K_I * candidate + p.K_D * e_dot
+        # ndarray.clip is what np.clip calls, without its wrappers
+        candidate = (self.integral + e * self.dt).clip(self._minus_bound, self.integral_bound)
+        tau_p, tau_d = p.K_P * e, p.K_D * e_dot
+        tau = tau_p + p.K_I * candidate + tau_d
         # Anti-windup: integrate only where that does not deepen saturation.
         winding = (np.abs(tau) > self.limit) & (np.sign(e) == np.sign(tau))
         self.integral = np.where(winding, self.integral, candidate)
         tau_i = p.K_I * self.integral
-        return ControlOutput(p.K_P * e + tau_i + p.K_D * e_dot,
+        return ControlOutput(tau_p + tau_i + tau_d,
                              {"integral_rad_s": self.integral, "tau_i": tau_i})

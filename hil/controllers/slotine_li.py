@@ -71,16 +71,18 @@ class SlotineLi(Controller):
         self.adaptation.notify(kind)
 
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
+        # x.dot(y) is x @ y (the same BLAS call, the same bits) without the matmul ufunc's dispatch
         p, q, qd = self.p, state.q, state.qd
         q_tilde = q - ref.q_d
         q_tilde_dot = qd - ref.qd_d
-        S = q_tilde_dot + p.lam * q_tilde  # eq. 10
-        q_r_dot = ref.qd_d - p.lam * q_tilde  # eq. 11
+        lam_q_tilde = p.lam * q_tilde
+        S = q_tilde_dot + lam_q_tilde  # eq. 10
+        q_r_dot = ref.qd_d - lam_q_tilde  # eq. 11
         q_r_ddot = ref.qdd_d - p.lam * q_tilde_dot
         Y = self.model.regressor(q, qd, q_r_dot, q_r_ddot, p.friction)
         a_hat = self.adaptation.a_hat
-        tau = Y @ a_hat - p.K_D * S  # eq. 13 (eq. 20 with friction)
+        tau = Y.dot(a_hat) - p.K_D * S  # eq. 13 (eq. 20 with friction)
         a_tilde = a_hat - self.a
-        V = 0.5 * S @ self.model.inertia_matrix(q) @ S + 0.5 * a_tilde @ (self.P_inv * a_tilde)  # eq. 15
-        self.adaptation.step(Y.T @ S)  # eq. 17: a_hat' = -P Y^T S
+        V = (0.5 * S).dot(self.model.inertia_matrix(q)).dot(S) + (0.5 * a_tilde).dot(self.P_inv * a_tilde)  # eq. 15
+        self.adaptation.step(Y.T.dot(S))  # eq. 17: a_hat' = -P Y^T S
         return ControlOutput(tau, {"S": S, "a_hat": a_hat, "V": float(V)})

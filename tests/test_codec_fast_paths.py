@@ -1,0 +1,90 @@
+"""The drivers' per-tick encode and decode (issue 12: precomputed field constants, another
+driver's reply turned away before decoding) give exactly the frames and feedback of the
+reference functions pack_command / unpack_reply / unpack_dm_reply / pack_floats, on every
+torque (signed zeros, the limits, NaN, Inf) and every reply payload."""
+import math
+import struct
+
+import can
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from firmware_bridge.protocols.damiao import DamiaoDriver, unpack_dm_reply
+from firmware_bridge.protocols.mit import MOTOR_MODELS, MitCommand, MitDriver, MitLimits, pack_command, unpack_reply
+from firmware_bridge.protocols.odrive import SET_INPUT_TORQUE, ODriveDriver, ODriveParams, arbitration_id, pack_floats
+
+LIMITS = [*MOTOR_MODELS.values(), MitLimits(3.3, 7.1, 0.7, 12.0, 0.3), MitLimits(1e-3, 1e3, 1e-6)]
+TORQUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-200.0, 200.0),
+                    st.sampled_from([0.0, -0.0, 5e-324, -5e-324]), st.integers(-300, 300))
+
+
+def _bits(fb):
+    return tuple(struct.pack("<d", x) if isinstance(x, float) else x for x in
+                 (fb.position_rad, fb.velocity_rad_s, fb.torque_nm, fb.temperature_c, fb.error_code))
+
+
+@settings(max_examples=300, deadline=None)
+@given(lim=st.sampled_from(LIMITS), tau=TORQUES, cls=st.sampled_from([MitDriver, DamiaoDriver]))
+def test_mit_torque_command_is_pack_commands_frame(lim, tau, cls):
+    d = cls(5, lim, master_id=0x15)
+    msg = d.command(tau)
+    t_ff = tau if math.isfinite(tau) else 0.0
+    assert bytes(msg.data) == pack_command(MitCommand(0.0, 0.0, 0.0, 0.0, t_ff), lim)
+    assert (msg.arbitration_id, msg.is_extended_id, msg.dlc) == (5, False, 8)
+    for t in (lim.t_max, -lim.t_max, 2 * lim.t_max, -2 * lim.t_max, lim.t_max / 3, -lim.t_max / 7):
+        assert bytes(d.command(t).data) == pack_command(MitCommand(0.0, 0.0, 0.0, 0.0, t), lim)
+
+
+@settings(max_examples=300, deadline=None)
+@given(lim=st.sampled_from(LIMITS), payload=st.binary(min_size=0, max_size=9), own=st.booleans())
+def test_mit_reply_is_unpack_replys_feedback(lim, payload, own):
+    d = MitDriver(7, lim, master_id=0)
+    if own and payload:
+        payload = bytes([7]) + payload[1:]
+    got = d.parse(can.Message(arbitration_id=0, data=payload, is_extended_id=False))
+    want = unpack_reply(payload, lim)
+    want = want[1] if want is not None and want[0] == 7 else None
+    assert (got is None) == (want is None)
+    if want is not None:
+        assert _bits(got) == _bits(want)
+
+
+@settings(max_examples=300, deadline=None)
+@given(lim=st.sampled_from(LIMITS), payload=st.binary(min_size=0, max_size=9), own=st.booleans(),
+       can_id=st.sampled_from([3, 0x13, 0x7F]))
+def test_damiao_reply_is_unpack_dm_replys_feedback(lim, payload, own, can_id):
+    d = DamiaoDriver(can_id, lim, master_id=0x11)
+    if own and payload:
+        payload = bytes([(payload[0] & 0xF0) | (can_id & 0xF)]) + payload[1:]
+    got = d.parse(can.Message(arbitration_id=0x11, data=payload, is_extended_id=False))
+    want = unpack_dm_reply(payload, lim)
+    want = want[1] if want is not None and want[0] == can_id & 0xF else None
+    assert (got is None) == (want is None)
+    if want is not None:
+        assert _bits(got) == _bits(want)
+
+
+def test_replacing_a_drivers_limits_takes_effect():
+    d = MitDriver(1, MOTOR_MODELS["AK70-10"])
+    assert bytes(d.command(3.0).data) == pack_command(MitCommand(0, 0, 0, 0, 3.0), MOTOR_MODELS["AK70-10"])
+    d.limits = MOTOR_MODELS["AK60-6"]
+    assert bytes(d.command(3.0).data) == pack_command(MitCommand(0, 0, 0, 0, 3.0), MOTOR_MODELS["AK60-6"])
+
+
+@settings(max_examples=200, deadline=None)
+@given(tau=TORQUES, gear=st.sampled_from([1.0, 9.0, 0.3]), node=st.integers(0, 0x3F))
+def test_odrive_torque_command_is_the_clamped_float(tau, gear, node):
+    d = ODriveDriver(node, ODriveParams(4.0, gear, 1.0))
+    msg = d.command(tau)
+    clamped = min(max(tau, -4.0), 4.0) if math.isfinite(tau) else 0.0
+    assert bytes(msg.data) == pack_floats(clamped / gear)
+    assert (msg.arbitration_id, msg.is_extended_id) == (arbitration_id(node, SET_INPUT_TORQUE), False)
+
+
+@pytest.mark.parametrize("cls", [MitDriver, DamiaoDriver])
+def test_another_drivers_reply_is_turned_away(cls):
+    lim = MOTOR_MODELS["AK70-10"]
+    mine, other = cls(1, lim), cls(2, lim)
+    frame = can.Message(arbitration_id=0, data=bytes([2, 0x80, 0, 0x80, 0x08, 0, 30, 0]), is_extended_id=False)
+    assert mine.parse(frame) is None and other.parse(frame) is not None
