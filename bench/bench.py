@@ -51,7 +51,9 @@ from hil.runner import run, with_overrides
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 START, END = "<!-- bench:start -->", "<!-- bench:end -->"
-SECTIONS = ("lockstep", "process", "priority", "hog", "arm6", "analysis")
+SECTIONS = ("lockstep", "inprocess", "process", "priority", "hog", "arm6", "analysis")
+SPINS = (("default sleep-then-spin", ()), ("spinning the whole period (`loop.spin_s = 0.001`)", ("loop.spin_s=0.001",)),
+         ("spinning, on a CPU of its own (`spin_s = 0.001`, `cpu = 1`)", ("loop.spin_s=0.001", "loop.cpu=1")))
 STAGES = ("read_us", "control_us", "write_us", "compute_us", "log_us")
 PROCESS_CONFIGS = ("two_link_can_process.toml", "two_link_serial_process.toml")
 PRIORITY = 50
@@ -142,13 +144,13 @@ def lockstep_case(config: str, duration_s: float, out: Path) -> dict:
             "rest_us": tick_us - st["compute_us"][2] - st["log_us"][2], "dropped": res.dropped_ticks}
 
 
-def realtime_case(config: str, duration_s: float, out: Path, priority: int = 0) -> dict:
+def realtime_case(config: str, duration_s: float, out: Path, priority: int = 0, extra=()) -> dict:
     """The floor for ``duration_s`` at the loop's period (and priority), then the run.
 
     A runner that measures the floor itself (``loop.floor_s``: right before the loop,
     under the run's own settings, stored as ``hil.timing_floor``) is asked for one of
     ``duration_s``; otherwise the bench measures it here, just before the run."""
-    overrides = [f"loop.realtime_priority={priority}"] if priority else []
+    overrides = ([f"loop.realtime_priority={priority}"] if priority else []) + list(extra)
     cfg = _config(config, "realtime", duration_s, overrides)
     by_runner = hasattr(cfg.loop, "floor_s")
     if by_runner:
@@ -234,6 +236,10 @@ def run_bench(sections, quick: bool) -> dict:
             for config in ("two_link_sim.toml", "arm6_pid_mrac.toml"):
                 _guarded(results, ("lockstep", config), f"lockstep {config}", lockstep_case, config, d,
                          tmp / f"lockstep-{config}.mcap")
+        if "inprocess" in sections:
+            for label, extra in SPINS:
+                _guarded(results, ("inprocess", label), f"realtime two_link_sim.toml, {label}", realtime_case,
+                         "two_link_sim.toml", d, tmp / f"inprocess-{len(extra)}.mcap", 0, extra)
         if "process" in sections:
             for config in PROCESS_CONFIGS:
                 _guarded(results, ("process", config), f"realtime {config}", realtime_case, config, d,
@@ -361,6 +367,16 @@ def report(res: dict) -> tuple[str, list[tuple[str, str, bool | None]]]:
                        not stopped and p99 <= 100.0)
                 target(f"`{c}` at SCHED_FIFO {PRIORITY}: overruns ≤ 0.1%", f"{over:.2f}%{stopped}",
                        not stopped and over <= 0.1)
+
+    rows = [(label, res[("inprocess", label)]) for label, _ in SPINS if ("inprocess", label) in res]
+    if rows:
+        lines += [f"Realtime 1 kHz, the main job (`two_link_sim.toml --clock realtime`) with its plant served from "
+                  f"the loop's thread, {res['d']:g} s each:", "", *_realtime_table(rows, "clock"), ""]
+        for label, r in rows:
+            co = r.get("stages", {}).get("compute_us")
+            target(f"main job realtime, {label}: compute p99 ≤ 150 µs",
+                   r.get("error") or (f"{co[1]:.0f} µs" if co else "-"),
+                   None if co is None else (co[1] <= 150.0 and "error" not in r))
 
     for section, title in (("process", "Realtime 1 kHz, plant in its own process"),
                            ("priority", f"The same at `loop.realtime_priority = {PRIORITY}` (SCHED_FIFO; the floor "

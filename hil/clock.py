@@ -72,7 +72,9 @@ class LockstepClock(Clock):
 
 class RealtimeClock(Clock):
     """Wall clock (``time.perf_counter``). Sleeps to ``spin_s`` before the deadline,
-    then spins, because sleep overshoots by tens of microseconds.
+    then spins, because sleep overshoots by tens of microseconds. A ``spin_s`` of a
+    period or more never sleeps: the loop keeps its core, and its caches and clock
+    speed, which halves a tick's cost here (bench/bench.py), at the price of a core.
 
     ``advance`` (an in-process simulated plant's ``step_to``): the plant is served
     from the loop's own thread, so it never waits for the interpreter behind the

@@ -48,6 +48,7 @@ class LoopConfig:
     cpu: int | None = None  # the CPU the loop's process is pinned to in realtime runs (None: any)
     mlockall: bool = False  # lock the loop's memory in RAM in realtime runs (no page faults)
     floor_s: float = 0.5  # the machine floor measured before a realtime run [s]; 0: none
+    spin_s: float = 2e-4  # how long before each deadline the realtime clock stops sleeping and spins [s]
 
     @property
     def period_s(self) -> float:
@@ -331,9 +332,14 @@ def _loop(t: Table) -> LoopConfig:
                      t.number("duration_s", 10.0, min=0.0, strict_min=True),
                      t.string("clock", "lockstep", choices=CLOCKS),
                      t.integer("realtime_priority", 0, min=0, max=99), t.integer("cpu", None, min=0),
-                     t.boolean("mlockall", False), t.number("floor_s", 0.5, min=0.0, max=10.0))
+                     t.boolean("mlockall", False), t.number("floor_s", 0.5, min=0.0, max=10.0),
+                     t.number("spin_s", 2e-4, min=0.0, max=1.0))
     if cfg.ticks < 1:
         raise t.error("duration_s", f"shorter than one period at {cfg.rate_hz:g} Hz")
+    if cfg.realtime_priority and cfg.spin_s >= cfg.period_s:
+        raise t.error("spin_s", f"{cfg.spin_s:g} s spins through the whole {cfg.period_s:g} s period, which at "
+                                f"SCHED_FIFO the kernel throttles (sched_rt_runtime_us: ~50 ms stalls each second); "
+                                f"keep it below the period with realtime_priority")
     t.done()
     return cfg
 

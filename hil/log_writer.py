@@ -180,11 +180,14 @@ class RingLog:
             self._drop()
             return
         slot = self._head
+        view = self._views[slot]
+        if view is None:  # made on first use, so the first tick does not pay for the whole ring
+            view = self._views[slot] = np.ndarray(self._n_arr, np.float64, self._mm, slot * SLOT_BYTES + _HEAD.size)
         try:
             np.concatenate((state.q, state.qd, state.tau_meas, state.age_ticks, state.force_n, ref.q_d, ref.qd_d,
                             ref.qdd_d, requested, cmd.tau_nm, cmd.clamped,
-                            *[internals[n] for n in lay.internal_arrays]), out=self._views[slot], casting="unsafe")
-            self._scalar.pack_into(self._mm, self._scalar_offset[slot], t_s, k,
+                            *[internals[n] for n in lay.internal_arrays]), out=view, casting="unsafe")
+            self._scalar.pack_into(self._mm, slot * SLOT_BYTES + self._scalar_at, t_s, k,
                                    *[internals[n] for n in lay.internal_scalars], *timing.values())
         except (ValueError, TypeError, struct.error):  # a signal changed shape: a new layout, then this tick
             self._free.release()
@@ -264,11 +267,9 @@ class RingLog:
         self._scalar = struct.Struct("<" + "".join("d" if c == "f" else "q" if c == "i" else "?7x"
                                                    for _, c in lay.scalars))
         if self._tick_slots == 1:
-            if n_arr not in self._views_of:  # one view per slot of the arrays' part: the copy needs no slicing
-                self._views_of[n_arr] = [np.ndarray(n_arr, np.float64, self._mm, s * SLOT_BYTES + _HEAD.size)
-                                         for s in range(self._n)]
-            self._views = self._views_of[n_arr]
-            self._scalar_offset = [s * SLOT_BYTES + _HEAD.size + 8 * n_arr for s in range(self._n)]
+            # one view per slot of the arrays' part (the copy needs no slicing), kept per layout
+            self._views = self._views_of.setdefault(n_arr, [None] * self._n)
+            self._n_arr, self._scalar_at = n_arr, _HEAD.size + 8 * n_arr
 
     def _pack(self, t_s, k, state, ref, requested, cmd, internals, timing) -> bytes:
         """A tick as bytes (the slow path: ticks longer than a slot, a new layout)."""
@@ -373,12 +374,15 @@ def _writer_main(mm, n_slots: int, free, filled, conn, parent_pid: int, log_args
     reader = _RingReader(mm, n_slots, free)
     try:
         while True:
-            if not filled.acquire(True, 0.1):
+            # Polled, not waited on: a waiting writer would make every tick's release a
+            # futex wake-up in the loop (~20 us on this VM); the writer is at most 1 ms behind.
+            if not filled.acquire(False):
                 if os.getppid() != parent_pid:  # the loop's process died: write what it left, finish
                     while filled.acquire(False):
                         if not reader.dispatch(sink):
                             break
                     break
+                time.sleep(0.001)
                 continue
             if not reader.dispatch(sink):
                 break

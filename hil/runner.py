@@ -107,7 +107,7 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         # This machine's own jitter under the loop's settings, before any driver or plant
         # is opened (a plant process runs in real time: its arm would fall meanwhile).
         with _realtime_process(cfg.loop, None):
-            floor = measure_floor(cfg.loop.floor_s, period)
+            floor = measure_floor(cfg.loop.floor_s, period, cfg.loop.spin_s)
     with contextlib.ExitStack() as stack:
         links, plant, plant_process = _open_wire(cfg, stack)
         if plant_hook is not None and plant is not None:
@@ -116,7 +116,7 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
                     {i: j.stop_damping_nm_s_rad for i, j in enumerate(cfg.joints) if j.stop == "damping"})
         # An in-process plant is served from the loop's thread in both clocks (see RealtimeClock).
         clock = LockstepClock(period, plant.step_to) if lockstep else \
-            RealtimeClock(period, advance=plant.step_to if plant is not None else None)
+            RealtimeClock(period, cfg.loop.spin_s, advance=plant.step_to if plant is not None else None)
         controller = cfg.build_controller()
         slow = [f for f in cfg.faults if f.kind == "slow_controller"]
         if slow:

@@ -71,7 +71,7 @@ def test_log_stores_the_resolved_config(tmp_path):
     res = _run(tmp_path, overrides=["loop.duration_s=0.2"])
     cfg = read_log(res.log_path).config
     assert cfg["loop"] == {"rate_hz": 1000.0, "duration_s": 0.2, "clock": "lockstep", "realtime_priority": 0,
-                           "mlockall": False, "floor_s": 0.5}
+                           "mlockall": False, "floor_s": 0.5, "spin_s": 2e-4}
     assert cfg["plant"]["links"][1]["com_angle_deg"] == 5.0
     assert cfg["joints"][0]["p_max"] == 12.5  # filled in from motor = "AK70-10"
     assert cfg["controller"] == {"kind": "pd", "kp": [60.0, 30.0], "kd": [3.0, 1.5], "gravity_compensation": True}
