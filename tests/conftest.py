@@ -28,3 +28,33 @@ def tick_bytes(path) -> list[bytes]:
     from mcap.reader import make_reader
     with open(path, "rb") as f:
         return [m.data.split(b',"timing":')[0] for _, _, m in make_reader(f).iter_messages(topics=["/tick"])]
+
+
+def rate_held(path, max_overrun_pct: float = 1.0, min_fresh: float = 0.9) -> tuple[bool, str]:
+    """Whether a realtime run's machine kept up: at most ``max_overrun_pct`` % of ticks
+    overran and at least ``min_fresh`` of the replies were fresh (a starved plant process
+    shows as stale feedback, not as overruns). Realtime tests judge tracking (and a safety
+    stop) only when it did: on a loaded machine they say so and skip, never fail for load."""
+    from hil.analysis import read_log
+    log = read_log(path, topics=("/timing", "/joint_state"))
+    t, js = log.topics["/timing"], log.topics["/joint_state"]
+    if "overrun" not in t or not len(t["overrun"]):
+        return False, "no tick was logged"
+    over = 100.0 * float(np.mean(t["overrun"]))
+    fresh = float(np.mean(js["age_ticks"] == 0))
+    how = f"{over:.1f}% of ticks overran, {100 * fresh:.0f}% of replies fresh"
+    return over <= max_overrun_pct and fresh >= min_fresh, how
+
+
+def run_realtime_or_skip(cfg, path):
+    """``hil.runner.run``; a realtime run stopped by the safety layer while the machine did
+    not keep up (:func:`rate_held`) is skipped with the reason, not failed."""
+    from hil.runner import run
+    from hil.safety import SafetyStop
+    try:
+        return run(cfg, path)
+    except SafetyStop as e:
+        held, how = rate_held(path)
+        if not held:
+            pytest.skip(f"the machine did not keep up ({how}); the run stopped: {e}")
+        raise

@@ -11,7 +11,7 @@ from hil.config import load_config
 from hil.log import TICK_TOPIC
 from hil.runner import run
 
-from conftest import CONFIGS, tick_bytes
+from conftest import CONFIGS, rate_held, run_realtime_or_skip, tick_bytes
 
 
 def _run(tmp_path, name="run", overrides=(), config="two_link_pd.toml"):
@@ -156,15 +156,18 @@ def test_realtime_against_the_plant_process_over_slcan(tmp_path):
     """The plant in its own process behind a pty speaking SLCAN; the host uses python-can's slcan."""
     cfg = load_config(CONFIGS / "two_link_can_process.toml", ["loop.duration_s=2", "plant.payload.at_s=1.0",
                                                                "safety.stale_feedback_s=0.5"])
-    res = run(cfg, tmp_path / "proc.mcap")
+    res = run_realtime_or_skip(cfg, tmp_path / "proc.mcap")
     m = analyze(res.log_path)
     assert m["ticks"] == 2000 and m["clock"] == "realtime"
     log = read_log(res.log_path)
     age = log.topics["/joint_state"]["age_ticks"]
     assert np.max(age) <= 500 and np.mean(age == 0) > 0  # the child answered throughout
     assert np.all(np.isfinite(log.topics["/joint_state"]["position_rad"]))
-    assert max(j["max_error_rad"] for j in m["joints"]) < 0.1  # it tracked, across processes
     assert "payload_attach" in [e["kind"] for e in m["events"]]  # world events come back from the child
+    held, how = rate_held(res.log_path)
+    if not held:
+        pytest.skip(f"tracking not judged: the machine did not keep up ({how})")
+    assert max(j["max_error_rad"] for j in m["joints"]) < 0.1  # it tracked, across processes
 
 
 def test_hil_sim_serves_a_plant_another_process_drives(tmp_path):

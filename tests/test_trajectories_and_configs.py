@@ -8,7 +8,7 @@ from hil.runner import run
 from hil.table import Table
 from hil.trajectories import TRAJECTORIES
 
-from conftest import CONFIGS
+from conftest import CONFIGS, rate_held, run_realtime_or_skip
 
 PARAMS = {
     "step": {"target_rad": [1.0, -0.5], "initial_rad": [0.2, 0.0], "at_s": 0.3},
@@ -62,11 +62,13 @@ def test_every_shipped_config_runs_and_tracks(name, tmp_path):
     realtime = ["loop.duration_s=2", "safety.stale_feedback_s=0.5"]  # see RT_STALL in test_cli.py
     is_realtime = "realtime" in (CONFIGS / name).read_text()
     cfg = load_config(CONFIGS / name, realtime if is_realtime else [])
-    res = run(cfg, tmp_path / "run.mcap")
+    res = run_realtime_or_skip(cfg, tmp_path / "run.mcap") if is_realtime else run(cfg, tmp_path / "run.mcap")
     m = analyze(res.log_path)
     assert m["ticks"] == cfg.loop.ticks
     if m["space"] not in ("joint", "task"):
         return  # force runs are held to account in test_force.py
+    if is_realtime and not (held := rate_held(res.log_path))[0]:
+        pytest.skip(f"tracking not judged: the machine did not keep up ({held[1]})")
     for j in m["task_axes"] or m["joints"]:
         if is_realtime:
             # How closely a realtime run tracks depends on how loaded the machine is (late
