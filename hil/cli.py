@@ -94,7 +94,8 @@ def cmd_run(args) -> int:
         if args.live is not None:
             lines.append(f"live view for Foxglove at ws://127.0.0.1:{args.live} (open a Foxglove WebSocket connection)")
         result = run(cfg, Path(args.out) if args.out else None, progress=True,
-                     announce=lambda: print("\n".join(lines), file=sys.stderr, flush=True), live_port=args.live)
+                     announce=lambda: print("\n".join(lines), file=sys.stderr, flush=True), live_port=args.live,
+                     force=args.force)
     except KeyboardInterrupt:
         print("hil: interrupted; drivers stopped, log closed", file=sys.stderr)
         return 130
@@ -301,7 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(r)
     r.add_argument("--duration", type=float, help="run time [s] (overrides loop.duration_s)")
     r.add_argument("--clock", choices=("lockstep", "realtime"), help="overrides loop.clock")
-    r.add_argument("--out", help="MCAP log file (overrides log.path)")
+    r.add_argument("--out", help="MCAP log file (overrides log.path); an existing file is refused")
+    r.add_argument("--force", action="store_true", help="overwrite an existing log at --out / log.path")
     r.add_argument("--live", nargs="?", const=8765, type=int, metavar="PORT",
                    help="also stream to the Foxglove app over WebSocket on 127.0.0.1 (default port 8765; "
                         "needs foxglove-sdk: pip install '.[live]')")

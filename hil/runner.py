@@ -7,6 +7,7 @@ import math
 import contextlib
 import dataclasses
 import gc
+import itertools
 import os
 import signal
 import sys
@@ -19,6 +20,7 @@ import can
 import numpy as np
 import serial
 import orjson
+from mcap.reader import make_reader
 
 from firmware_bridge.joint_bus import JointBus
 from firmware_bridge.transport import open_can_bus
@@ -26,8 +28,8 @@ from hil.arm import ArmIO
 from hil.clock import LockstepClock, RealtimeClock, measure_floor
 from firmware_bridge.serial_board import SerialBoardLink
 from hil.config import SERIAL_BOARD, Config, ConfigError
-from hil.log import McapLog
-from hil.log_writer import RingLog
+from hil.log import TICK_TOPIC, McapLog
+from hil.log_writer import LogWriterError, RingLog
 from hil.loop import LoopResult, run_loop
 from hil.safety import SafetyLayer, SafetyLimits
 from sim_plant.drivers import SIM_DRIVERS
@@ -42,6 +44,10 @@ class RunError(Exception):
     """The run could not start or stopped on a fault; ``str()`` is one line."""
 
 
+class LogPathError(OSError):
+    """The log cannot be written where asked (it exists, it is a directory); bad input."""
+
+
 @dataclass
 class RunResult:
     log_path: Path
@@ -50,14 +56,68 @@ class RunResult:
     dropped_ticks: int
 
 
-def default_log_path(cfg: Config) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    path = Path("runs") / f"{cfg.source.stem}-{stamp}.mcap"
-    i = 1
-    while path.exists():
-        path = Path("runs") / f"{cfg.source.stem}-{stamp}-{i}.mcap"
-        i += 1
+def claim_log_path(cfg: Config, out: Path | str | None = None, force: bool = False) -> Path:
+    """The run's log file, created here so that no other run can take it.
+
+    Without ``out`` (or ``[log] path``): ``runs/<config>-<start time>.mcap``, with
+    ``-1``, ``-2``, ... when that exists, created exclusively (two runs started in the
+    same second get two files). With a path: an existing log is refused unless
+    ``force``, any other existing file always (a device such as /dev/null is written
+    to, not replaced). Raises :class:`LogPathError` (one line)."""
+    chosen = out or cfg.log.path
+    if chosen is None:
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        for i in itertools.count():
+            path = Path("runs") / (f"{cfg.source.stem}-{stamp}" + (f"-{i}" if i else "") + ".mcap")
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                open(path, "xb").close()
+                return path
+            except FileExistsError:
+                continue
+            except OSError as e:
+                raise LogPathError(f"cannot create the log {path}: {e.strerror or e}") from None
+    path = Path(chosen)
+    if path.exists() and (path.is_file() or path.is_dir()):
+        if path.is_dir():
+            raise LogPathError(f"{path}: is a directory, not a log file")
+        with open(path, "rb") as f:
+            is_log = f.read(8) == b"\x89MCAP0\r\n"
+        if not is_log:
+            raise LogPathError(f"{path} exists and is not an MCAP log; refusing to overwrite it")
+        if not force:
+            raise LogPathError(f"{path} exists (a log); pass --force to overwrite it")
+    elif not path.exists():
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            open(path, "xb").close()  # exclusive: a run started at the same moment gets an error, not a shared file
+        except FileExistsError:
+            raise LogPathError(f"{path}: another run just created it") from None
+        except OSError as e:
+            raise LogPathError(f"cannot create the log {path}: {e.strerror or e}") from None
     return path
+
+
+def _drop_if_empty(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        if path.is_file() and path.stat().st_size == 0:
+            path.unlink()
+
+
+def check_log(path: Path, ticks: int) -> None:
+    """Read back a closed log's summary: it must hold every tick the loop ran. Raises
+    :class:`hil.log_writer.LogWriterError` (one line) if it does not."""
+    if not path.is_file():
+        return  # a device (/dev/null): nothing to read back
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        tick_channels = [cid for cid, ch in summary.channels.items() if ch.topic == TICK_TOPIC]
+        logged = sum(summary.statistics.channel_message_counts.get(cid, 0) for cid in tick_channels)
+    except Exception as e:  # no summary: the file was not finished
+        raise LogWriterError(f"{path}: the log does not read back whole ({type(e).__name__}: {e})") from None
+    if logged != ticks:
+        raise LogWriterError(f"{path}: the log holds {logged} ticks, the run ran {ticks}")
 
 
 def with_overrides(cfg: Config, clock: str | None = None, duration_s: float | None = None) -> Config:
@@ -88,14 +148,16 @@ class Progress:
 
 
 def run(cfg: Config, out: Path | str | None = None, progress: bool = False, announce=None,
-        result: LoopResult | None = None, plant_hook=None, live_port: int | None = None) -> RunResult:
+        result: LoopResult | None = None, plant_hook=None, live_port: int | None = None,
+        force: bool = False) -> RunResult:
     """Run the loop for ``cfg``. However it ends, every driver gets its stop action
     and leaves torque mode, the simulated plant stops, and the log is closed.
     ``announce()`` is called once everything is open, just before the drivers are
     enabled. ``result`` (optional) counts the ticks even when the run raises;
     ``plant_hook(plant)`` sees an in-process simulated plant (tests, the fault matrix).
-    ``live_port``: also stream the log's channels to Foxglove on 127.0.0.1 (:mod:`hil.live`)."""
-    log_path = Path(out or cfg.log.path or default_log_path(cfg))
+    ``live_port``: also stream the log's channels to Foxglove on 127.0.0.1 (:mod:`hil.live`).
+    The log path is claimed as :func:`claim_log_path` says (``force``: overwrite a log);
+    after the run the closed log is read back and must hold every tick."""
     period = cfg.loop.period_s
     lockstep = cfg.loop.clock == "lockstep"
     if lockstep and not cfg.plant.simulated:
@@ -108,7 +170,9 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         # is opened (a plant process runs in real time: its arm would fall meanwhile).
         with _realtime_process(cfg.loop, None):
             floor = measure_floor(cfg.loop.floor_s, period, cfg.loop.spin_s)
+    log_path = claim_log_path(cfg, out, force)
     with contextlib.ExitStack() as stack:
+        stack.callback(_drop_if_empty, log_path)  # last: a run that never got to its log leaves no empty file
         links, plant, plant_process = _open_wire(cfg, stack)
         if plant_hook is not None and plant is not None:
             plant_hook(plant)
@@ -172,6 +236,7 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
                   + "".join(f"; {v} {k.replace('_', ' ')}" for k, v in counts.items() if v)
                   + (f"; the simulated drivers ignored {ignored} frames" if ignored else ""))
         wall = time.perf_counter() - wall0
+    check_log(log_path, result.ticks - log.dropped_ticks)
     return RunResult(log_path, result, wall, log.dropped_ticks)
 
 

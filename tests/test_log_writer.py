@@ -213,3 +213,78 @@ def test_the_loop_takes_its_cpu_and_the_writer_the_others(tmp_path, monkeypatch)
                                                     f"loop.cpu={loop_cpu}"]), tmp_path / "pinned.mcap")
     assert seen == {"loop": {loop_cpu}, "writer": cpus - {loop_cpu}}
     assert os.sched_getaffinity(0) == cpus  # restored after the run
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_a_full_disk_stops_the_run_within_a_tick_and_names_the_file(tmp_path, clock):
+    """/dev/full fails every write with ENOSPC, as a full disk does: the writer says so and
+    exits, the loop sees it at its next tick and stops safely; exit status 3 (the log lost
+    ticks), one line naming the file, long before the 20 s the run asked for."""
+    import subprocess
+    import sys
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(CONFIGS / "two_link_pd.toml"), "--clock", clock,
+                        "--duration", "20", "--out", "/dev/full"], capture_output=True, text=True, cwd=tmp_path,
+                       timeout=120)
+    assert r.returncode == 3, r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert last == "hil: writing /dev/full failed: [Errno 28] No space left on device; drivers stopped", r.stderr
+    assert "Traceback" not in r.stderr
+    if clock == "realtime":
+        assert time.monotonic() - t0 < 15.0  # stopped at the first failed flush, not after 20 s
+
+
+def test_two_runs_started_together_get_a_log_each(tmp_path):
+    """The default name has the start time to the second: the second run to claim it
+    gets the next name (exclusive create), and each log holds its own run whole."""
+    import subprocess
+    import sys
+    args = [sys.executable, "-m", "hil.cli", "run", str(CONFIGS / "two_link_pd.toml"), "--duration", "0.5"]
+    (tmp_path / "runs").mkdir()
+    for s in range(3):  # whatever second they start in, its plain name is taken
+        t = time.strftime("%Y%m%d-%H%M%S", time.localtime(time.time() + s))
+        (tmp_path / "runs" / f"two_link_pd-{t}.mcap").write_bytes(b"")
+    runs = [subprocess.Popen(args, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for _ in range(2)]
+    outs = [p.communicate(timeout=120) for p in runs]
+    assert [p.returncode for p in runs] == [0, 0], outs
+    logs = [line.split("log: ")[1] for out, _ in outs for line in out.splitlines() if line.startswith("log: ")]
+    assert len(set(logs)) == 2 and all("-1.mcap" in x or "-2.mcap" in x for x in logs), logs
+    for path in logs:
+        assert read_log(tmp_path / path).topics["/timing"]["tick"].tolist() == list(range(500))
+
+
+def test_an_existing_file_is_never_overwritten_without_force(tmp_path):
+    from hil.runner import LogPathError
+    cfg = load_config(CONFIGS / "two_link_pd.toml", ["loop.duration_s=0.05"])
+    readme = tmp_path / "README.md"
+    readme.write_text("keep me")
+    with pytest.raises(LogPathError, match=r"README\.md exists and is not an MCAP log; refusing to overwrite it$"):
+        run(cfg, readme, force=True)
+    assert readme.read_text() == "keep me"
+    run(cfg, tmp_path / "a.mcap")
+    with pytest.raises(LogPathError, match=r"a\.mcap exists \(a log\); pass --force to overwrite it$"):
+        run(cfg, tmp_path / "a.mcap")
+    run(cfg, tmp_path / "a.mcap", force=True)
+    with pytest.raises(LogPathError, match="is a directory"):
+        run(cfg, tmp_path)
+
+
+def test_the_closed_log_is_read_back_and_must_hold_every_tick(tmp_path):
+    from hil.runner import check_log
+    res = run(load_config(CONFIGS / "two_link_pd.toml", ["loop.duration_s=0.2"]), tmp_path / "c.mcap")
+    check_log(res.log_path, 200)
+    with pytest.raises(LogWriterError, match=r"c\.mcap: the log holds 200 ticks, the run ran 201$"):
+        check_log(res.log_path, 201)
+    torn = tmp_path / "torn.mcap"
+    torn.write_bytes(res.log_path.read_bytes()[:-100])
+    with pytest.raises(LogWriterError, match=r"torn\.mcap: the log does not read back whole"):
+        check_log(torn, 200)
+
+
+def test_a_run_that_cannot_open_its_bus_leaves_no_empty_log(tmp_path):
+    from firmware_bridge.transport import BusOpenError
+    cfg = load_config(CONFIGS / "hardware" / "ak70_two_joint.toml", ["bus.channel='no-such-can9'"])
+    with pytest.raises(BusOpenError):
+        run(cfg, tmp_path / "never.mcap")
+    assert not (tmp_path / "never.mcap").exists()
