@@ -491,7 +491,12 @@ def _joint(t: Table, buses: list[BusConfig], before: list[JointConfig]) -> Joint
     else:
         protocol = t.string("protocol", "mit", choices=PROTOCOLS)
         cls = PROTOCOLS[protocol]
-        can_id = t.integer("can_id", min=cls.can_id_range[0], max=cls.can_id_range[1])
+        can_id = t.integer("can_id", min=0, max=0x7FF)
+        lo, hi = cls.can_id_range
+        if not lo <= can_id <= hi:
+            why = f" ({cls.can_id_range_why})" if cls.can_id_range_why else ""
+            raise t.error("can_id", f"must be >= {lo}, got {can_id}" if can_id < lo
+                          else f"must be <= {hi}, got {can_id}{why}")
     params = cls.parse_params(t)
     torque_limit = t.number("torque_limit", params.t_max, min=0.0, strict_min=True)
     if torque_limit > params.t_max:
@@ -573,13 +578,17 @@ def _check_ids(bus: BusConfig, joints: list[tuple[Table, JointConfig]], sensors:
             if rid in replies and (shared is None or replies[rid][1] is not shared):
                 raise t.error(d.reply_id_key, f"replies on {rid:#x} could not be told from {replies[rid][0]}'s")
             replies.setdefault(rid, (label, shared))
-    damiao = [(t, j) for t, j in joints if j.protocol == "damiao"]
-    for i, (t, j) in enumerate(damiao):  # Damiao replies carry only the low nibble of the ID
-        twin = next((k for _, k in damiao[:i] if k.params.master_id == j.params.master_id
-                     and k.can_id & 0xF == j.can_id & 0xF), None)
-        if twin is not None:
-            raise t.error("can_id", f"{j.can_id:#x} shares its low nibble with joint {twin.name!r} "
-                                    f"({twin.can_id:#x}) on the same master ID: their replies could not be told apart")
+    named: dict[tuple, JointConfig] = {}  # drivers sharing a reply ID are told apart by their replies' tag
+    for t, j in joints:
+        d = j.driver()
+        if not d.shares_reply_ids:
+            continue
+        for rid in sorted(d.reply_ids):
+            twin = named.setdefault((type(d), rid, d.reply_tag(j.can_id)), j)
+            if twin is not j:
+                raise t.error("can_id", f"{j.can_id:#x} is named {d.reply_tag(j.can_id):#x} in its replies, as joint "
+                                        f"{twin.name!r} ({twin.can_id:#x}) is, on the same {d.reply_id_key}: "
+                                        f"their replies could not be told apart")
 
 
 def bus_load_of(bus: BusConfig, loop: LoopConfig, joints: list[JointConfig], sensors: list[SensorConfig]) -> BusLoad:

@@ -25,6 +25,9 @@ MAIN = CONFIGS / "two_link_pd.toml"
     ("joints.0.motor='AK99'", "joints[0].motor: unknown value 'AK99'"),
     ("joints.0.torque_limit=100", "joints[0].torque_limit: 100 N·m exceeds the motor's t_max of 25 N·m"),
     ("joints.1.can_id=1", "joints[1].can_id: duplicate CAN ID 0x1 (joint 'shoulder' has it)"),
+    # the reply carries the ID in one byte: 257 would come back as 1, the shoulder's
+    ("joints.1.can_id=257", "joints[1].can_id: must be <= 255, got 257 (an MIT reply names its driver in one byte)"),
+    ("joints.1.can_id=0", "joints[1].can_id: must be >= 1, got 0"),
     ("joints.1.name='shoulder'", "joints[1].name: duplicate joint name 'shoulder'"),
     ("bus.interface='pcan'", "bus.interface: a simulated plant runs on the 'inproc' or 'virtual' interface"),
     ("trajectory.frequency_hz=[1, true]", "trajectory.frequency_hz: expected a number or an array of 2 numbers, got a boolean"),
@@ -72,7 +75,7 @@ def _hil(*args, cwd):
 
 
 def test_damiao_replies_must_be_told_apart():
-    with pytest.raises(ConfigError, match=r"joints\[1\].can_id: 0x12 shares its low nibble with joint 'shoulder' \(0x2\)"):
+    with pytest.raises(ConfigError, match=r"joints\[1\].can_id: 0x12 is named 0x2 in its replies, as joint 'shoulder' \(0x2\) is, on the same master_id"):
         load_config(CONFIGS / "two_link_horizontal.toml", ["joints.0.can_id=2", "joints.1.can_id=0x12"])
 
 

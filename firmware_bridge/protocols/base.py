@@ -38,12 +38,19 @@ class MotorDriver(ABC):
     command_ids: frozenset[int]
     #: data lengths of the frames one tick puts on the bus for this driver (command, replies)
     frames_per_tick: tuple[int, ...]
-    #: range of the driver's ``can_id`` config key
+    #: range of the driver's ``can_id`` config key, and why when the protocol narrows 11 bits
     can_id_range: tuple[int, int] = (1, 0x7FF)
-    #: several drivers of this class may reply on one ID (they name themselves in the payload)
+    can_id_range_why = ""
+    #: several drivers of this class may reply on one ID (they name themselves in the payload:
+    #: :meth:`reply_tag`, which must differ between drivers sharing a reply ID)
     shares_reply_ids = False
     #: the config key that sets the reply IDs (for error messages)
     reply_id_key = "can_id"
+
+    @staticmethod
+    def reply_tag(can_id: int) -> int:
+        """What a reply carries of the driver's ``can_id`` (drivers sharing a reply ID)."""
+        return can_id
 
     @classmethod
     @abstractmethod

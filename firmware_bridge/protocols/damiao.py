@@ -38,6 +38,12 @@ class DamiaoDriver(MitDriver):
     driver dropped out of motor mode (a reset or a brown-out)."""
 
     expect_enabled = False
+    can_id_range = (1, 0x7FF)  # the command's 11 bits; the reply names the driver by the low nibble
+    can_id_range_why = ""
+
+    @staticmethod
+    def reply_tag(can_id: int) -> int:
+        return can_id & 0xF
 
     def enable(self) -> list[can.Message]:
         self.expect_enabled = True

@@ -203,6 +203,8 @@ class MitDriver(MotorDriver):
     frames_per_tick = (8, 8)  # the command and its (AK, 8-byte) reply
     shares_reply_ids = True  # byte 0 of a reply is the driver's ID
     reply_id_key = "master_id"
+    can_id_range = (1, 0xFF)
+    can_id_range_why = "an MIT reply names its driver in one byte"
 
     def __init__(self, can_id: int, limits: MitLimits, master_id: int = 0, error_names: dict[int, str] | None = None):
         self.can_id = can_id

@@ -102,6 +102,7 @@ class ODriveDriver(MotorDriver):
     and torque estimate and hands them out with each encoder estimate."""
 
     can_id_range = (0, 0x3F)
+    can_id_range_why = "an ODrive node ID is 6 bits of the arbitration ID (node_id << 5 | command)"
 
     def __init__(self, node_id: int, params: ODriveParams):
         self.node_id = node_id
