@@ -275,6 +275,8 @@ def parse_config(raw: dict, source: Path) -> Config:
         _check_ids(bus, on_bus, sensors_on_bus)
         _check_bus_budget(root, bus, loop, [j for _, j in on_bus], [s for _, s in sensors_on_bus])
     plant = _plant(root.table("plant", required=True), n, names, source)
+    if plant.simulated:
+        _check_start_state(root, plant, joints)
     if plant.urdf is not None:
         joints = _with_urdf_limits(plant, joints, joint_tables)
     # A simulated plant answers on an in-process bus ('inproc', firmware_bridge.inproc_bus, or
@@ -325,6 +327,18 @@ def parse_config(raw: dict, source: Path) -> Config:
     root.done()
     return Config(source, loop, plant, buses, joints, sensors, kind, params, ctx, trajectory, safety, log,
                   root.resolved, faults)
+
+
+def _check_start_state(root: Table, plant: PlantConfig, joints: list[JointConfig]) -> None:
+    """A simulated joint must start where its driver's replies can say it is: beyond the
+    codec's range a reading pins at its end, and the loop would control a position it
+    cannot see."""
+    for key, values, which, unit in (("q0_rad", plant.q0_rad, 0, "rad"), ("qd0_rad_s", plant.qd0_rad_s, 1, "rad/s")):
+        for j, x in zip(joints, values):
+            limit = j.driver().encodable()[which] if j.protocol in PROTOCOLS else math.inf  # HSP: floats
+            if not math.isfinite(x) or abs(x) > limit:
+                raise root.error(f"plant.{key}", f"joint {j.name!r} would start at {x:g} {unit}, beyond what its "
+                                                 f"{j.protocol} replies can carry (±{limit:g} {unit})")
 
 
 def _loop(t: Table) -> LoopConfig:

@@ -28,6 +28,12 @@ MAIN = CONFIGS / "two_link_pd.toml"
     # the reply carries the ID in one byte: 257 would come back as 1, the shoulder's
     ("joints.1.can_id=257", "joints[1].can_id: must be <= 255, got 257 (an MIT reply names its driver in one byte)"),
     ("joints.1.can_id=0", "joints[1].can_id: must be >= 1, got 0"),
+    # a start the wire cannot carry: the encoder would pin at 12.5 rad while the joint is at 100
+    ("plant.q0_rad=[100, 0]", "plant.q0_rad: joint 'shoulder' would start at 100 rad, beyond what its mit replies "
+                              "can carry (±12.5 rad)"),
+    ("plant.q0_rad=[0, 1e308]", "plant.q0_rad: joint 'elbow' would start at 1e+308 rad"),
+    ("plant.qd0_rad_s=[0, 60]", "plant.qd0_rad_s: joint 'elbow' would start at 60 rad/s, beyond what its mit "
+                                "replies can carry (±45 rad/s)"),
     ("joints.1.name='shoulder'", "joints[1].name: duplicate joint name 'shoulder'"),
     ("bus.interface='pcan'", "bus.interface: a simulated plant runs on the 'inproc' or 'virtual' interface"),
     ("trajectory.frequency_hz=[1, true]", "trajectory.frequency_hz: expected a number or an array of 2 numbers, got a boolean"),

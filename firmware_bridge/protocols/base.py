@@ -47,6 +47,11 @@ class MotorDriver(ABC):
     #: the config key that sets the reply IDs (for error messages)
     reply_id_key = "can_id"
 
+    def encodable(self) -> tuple[float, float]:
+        """The largest |position| [rad] and |velocity| [rad/s] a reply can carry (inf: a float
+        protocol); beyond them a reading pins at the end of its range."""
+        return float("inf"), float("inf")
+
     @staticmethod
     def reply_tag(can_id: int) -> int:
         """What a reply carries of the driver's ``can_id`` (drivers sharing a reply ID)."""

@@ -241,6 +241,9 @@ class MitDriver(MotorDriver):
     def from_params(cls, can_id: int, params: MitParams) -> "MitDriver":
         return cls(can_id, params.limits, params.master_id, dict(params.error_names))
 
+    def encodable(self) -> tuple[float, float]:
+        return self.limits.p_max, self.limits.v_max
+
     def _frame(self, data: bytes) -> can.Message:
         return can.Message(arbitration_id=self.can_id, data=data, is_extended_id=False)
 
