@@ -355,6 +355,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # the reader of our output went away (`hil analyze LOG | head`)
         sys.stdout = None
         return 1
+    except KeyboardInterrupt:  # outside a run's stop (which reports itself): starting up, a summary, analyze
+        print("hil: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -171,8 +171,11 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         with _realtime_process(cfg.loop, None):
             floor = measure_floor(cfg.loop.floor_s, period, cfg.loop.spin_s)
     log_path = claim_log_path(cfg, out, force)
+    signals = _StopSignals()
     with contextlib.ExitStack() as stack:
-        stack.callback(_drop_if_empty, log_path)  # last: a run that never got to its log leaves no empty file
+        stack.push(signals)  # the very last: signals during the stop are obeyed once it is complete
+        signals.arm()
+        stack.callback(_drop_if_empty, log_path)  # a run that never got to its log leaves no empty file
         links, plant, plant_process = _open_wire(cfg, stack)
         if plant_hook is not None and plant is not None:
             plant_hook(plant)
@@ -209,7 +212,6 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
             stack.enter_context(_realtime_process(cfg.loop, log))
         wall0 = time.perf_counter()
         try:
-            stack.enter_context(_stop_on_sigterm())  # from here on SIGTERM stops like Ctrl-C
             for link in links:
                 link.connect(clock.settle)
             if announce is not None:
@@ -221,13 +223,16 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
             run_loop(cfg.loop.ticks, clock, arm, cfg.trajectory, controller, safety_layer(cfg), log, result,
                      Progress(cfg.loop.ticks, period) if progress else None, inbox)
         except KeyboardInterrupt:
+            signals.stopping = True
             result.stop_reason = "interrupted"
             log.event(result.ticks * period, "stop", "interrupted (SIGINT/SIGTERM); drivers stopped")
             raise
         except Exception as e:
+            signals.stopping = True
             result.stop_reason = f"error: {e}"
             log.event(result.ticks * period, "stop", f"stopped on error: {e}")
             raise
+        signals.stopping = True
         counts = arm.counters()
         noise = counts.pop("unexpected_frames", 0)
         ignored = plant.frames_ignored if plant is not None else 0  # a plant process keeps its own count
@@ -542,20 +547,37 @@ def _set_fifo_priority(priority: int) -> None:
                        f"{getattr(e, 'strerror', None) or e} (needs root or an rtprio limit)") from None
 
 
-class _stop_on_sigterm:
-    """Turn SIGTERM into KeyboardInterrupt in the main thread, so it stops like Ctrl-C."""
+class _StopSignals:
+    """SIGINT and SIGTERM during a run (main thread only). The first one stops the run
+    like Ctrl-C (KeyboardInterrupt). From then on, and from the moment the loop ends
+    however it ends, further signals are only counted: the stop sequence (zero torque,
+    the drivers' stop actions, the log finished, the ports closed) cannot be cut short.
+    They are obeyed when it is complete: an exit function registered first on the
+    run's stack restores the handlers and, if a signal came during a stop that was
+    not itself an interrupt, raises KeyboardInterrupt then."""
 
-    def __enter__(self):
-        self.old = None
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.stopping = False
+        self.deferred = 0
+        self._old = None
+
+    def arm(self) -> None:
         if threading.current_thread() is threading.main_thread():
-            self.old = signal.signal(signal.SIGTERM, self._raise)
-        return self
+            self._old = {s: signal.signal(s, self._handler) for s in self.SIGNALS}
 
-    @staticmethod
-    def _raise(signum, frame):
+    def _handler(self, signum, frame):
+        if self.stopping:
+            self.deferred += 1
+            return
+        self.stopping = True
         raise KeyboardInterrupt
 
-    def __exit__(self, *exc):
-        if self.old is not None:
-            signal.signal(signal.SIGTERM, self.old)
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if self._old is not None:
+            for s, old in self._old.items():
+                signal.signal(s, old)
+        if self.deferred and exc_type is None:
+            raise KeyboardInterrupt
         return False

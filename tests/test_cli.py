@@ -91,8 +91,11 @@ def test_realtime_run_keeps_absolute_deadlines(tmp_path):
     assert np.max(np.abs(err)) < 0.05
 
 
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
-def test_a_signal_during_a_realtime_run_stops_safely_with_a_complete_log(tmp_path, sig):
+@pytest.mark.parametrize("sig, again_s", [("SIGINT", None), ("SIGTERM", None), ("SIGINT", 0.002), ("SIGINT", 0.01),
+                                           ("SIGINT", 0.025), ("SIGTERM", 0.005)])
+def test_a_signal_during_a_realtime_run_stops_safely_with_a_complete_log(tmp_path, sig, again_s):
+    """A second signal during the stop (``again_s`` after the first) is held until the stop is
+    complete: the drivers stopped, the log finished with its stop and stop_action, exit 130."""
     import signal
     import time
     out = tmp_path / "sig.mcap"
@@ -101,17 +104,22 @@ def test_a_signal_during_a_realtime_run_stops_safely_with_a_complete_log(tmp_pat
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(2.5)
     p.send_signal(getattr(signal, sig))
-    stdout, stderr = p.communicate(timeout=20)
+    if again_s is not None:
+        time.sleep(again_s)
+        p.send_signal(getattr(signal, sig))
+    stdout, stderr = p.communicate(timeout=30)
     assert p.returncode == 130, stderr
     assert stderr.strip().splitlines()[-1] == "hil: interrupted; drivers stopped, log closed"
+    assert "Traceback" not in stderr
     from mcap.reader import make_reader
     with open(out, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.chunk_indexes  # finished: summary and index written
     m = analyze(out)
-    assert 500 < m["ticks"] < 30000
+    assert 100 < m["ticks"] < 30000  # it ran a while (start-up includes the 0.5 s machine floor)
     assert m["events"][-2]["kind"] == "stop" and "interrupted" in m["events"][-2]["message"]
     assert m["events"][-1]["kind"] == "stop_action"
+    assert "zero torque and torque off sent to every driver" in m["events"][-1]["message"]
 
 
 def test_scan_reports_every_driver_without_enabling_torque(tmp_path):
