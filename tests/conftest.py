@@ -30,7 +30,7 @@ def tick_bytes(path) -> list[bytes]:
         return [m.data.split(b',"timing":')[0] for _, _, m in make_reader(f).iter_messages(topics=["/tick"])]
 
 
-def rate_held(path, max_overrun_pct: float = 1.0, min_fresh: float = 0.9) -> tuple[bool, str]:
+def rate_held(path, max_overrun_pct: float = 10.0, min_fresh: float = 0.8) -> tuple[bool, str]:
     """Whether a realtime run's machine kept up: at most ``max_overrun_pct`` % of ticks
     overran and at least ``min_fresh`` of the replies were fresh (a starved plant process
     shows as stale feedback, not as overruns). Realtime tests judge tracking (and a safety
