@@ -86,3 +86,9 @@ def test_payload_grasp_is_an_event_and_pid_recovers(tmp_path):
     after = analyze(res.log_path, window="4.0:")
     assert after["joints"][0]["max_error_rad"] > 0.005  # the grasp disturbed the joint ...
     assert abs(after["joints"][0]["final_error_rad"]) < 0.005  # ... and the integrator took it out
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (CONFIGS / "hardware").glob("*.toml")))
+def test_hardware_configs_stop_a_loop_that_cannot_keep_its_rate(name):
+    cfg = load_config(CONFIGS / "hardware" / name)
+    assert cfg.safety.overrun_limit > 0 and cfg.safety.overrun_grace_s > 0
