@@ -281,6 +281,8 @@ def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = Non
         raise LogError(f"{log.path}: the log holds no ticks")
     t = js["t_s"]
     sel = (t >= lo) & (t <= hi)
+    if not sel.any():
+        raise LogError(f"{log.path}: --window {window}: no tick there (the log runs from {t[0]:g} to {t[-1]:g} s)")
     tol = default_tolerance(log.config) if tol_rad is None else tol_rad
     tau = cmd["torque_nm"][sel]
     ts = t[sel]

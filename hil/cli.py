@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -285,18 +286,40 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def _port(text: str) -> int:
+    port = int(text)
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a TCP port is 0 to 65535, got {port}")
+    return port
+
+
+def _seconds(text: str) -> float:
+    x = float(text)
+    if not (x > 0 and math.isfinite(x)):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text}")
+    return x
+
+
 def _config_args(p: argparse.ArgumentParser, timeout: bool = False) -> None:
     """The arguments of every command that reads a config: the file, --set and, for those
     that wait on drivers, --timeout."""
     p.add_argument("config", help="TOML config file")
     if timeout:
-        p.add_argument("--timeout", type=float, default=0.5, help="how long to wait for answers [s]")
+        p.add_argument("--timeout", type=_seconds, default=0.5, help="how long to wait for answers [s]")
     p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
                    help="override a config value (TOML syntax), e.g. --set controller.kp=[50,30]")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with bad arguments as one line (``hil: ...``), exit status 2."""
+
+    def error(self, message: str):
+        command = self.prog.removeprefix("hil").strip()
+        self.exit(2, f"hil: {command + ': ' if command else ''}{message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hil", description="Hardware-in-the-loop motor-control runtime.")
+    p = _Parser(prog="hil", description="Hardware-in-the-loop motor-control runtime.")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run the control loop from a config")
     _config_args(r)
@@ -304,7 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--clock", choices=("lockstep", "realtime"), help="overrides loop.clock")
     r.add_argument("--out", help="MCAP log file (overrides log.path); an existing file is refused")
     r.add_argument("--force", action="store_true", help="overwrite an existing log at --out / log.path")
-    r.add_argument("--live", nargs="?", const=8765, type=int, metavar="PORT",
+    r.add_argument("--live", nargs="?", const=8765, type=_port, metavar="PORT",
                    help="also stream to the Foxglove app over WebSocket on 127.0.0.1 (default port 8765; "
                         "needs foxglove-sdk: pip install '.[live]')")
     r.set_defaults(func=cmd_run)

@@ -35,6 +35,7 @@ from sim_plant.faults import CORRUPT_MODES, FAULT_KINDS, Fault
 from sim_plant.server import Payload
 
 CLOCKS = ("lockstep", "realtime")
+MAX_CONFIG_BYTES = 1 << 20  # a config is text a person wrote; anything larger is a wrong file
 SERIAL_BOARD = "hsp"  # [bus] interface of an HSP board on a serial port
 STOP_ACTIONS = ("zero_torque", "damping")
 
@@ -235,6 +236,10 @@ def apply_overrides(raw: dict, overrides: list[str], source: str) -> None:
 def load_config(path: str | Path, overrides: list[str] = ()) -> Config:
     """Read, override and validate a config file. Raises ConfigError (one line)."""
     path = Path(path)
+    if path.exists() and not path.is_file():
+        raise ConfigError(f"{path}: not a config file (a directory or a device)")
+    if path.is_file() and path.stat().st_size > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{path}: {path.stat().st_size} bytes is too large for a config file")
     try:
         text = path.read_text()
     except FileNotFoundError:

@@ -126,8 +126,10 @@ def with_overrides(cfg: Config, clock: str | None = None, duration_s: float | No
     if clock is not None:
         loop = dataclasses.replace(loop, clock=clock)
     if duration_s is not None:
-        if not duration_s > 0:
-            raise ConfigError(f"--duration: must be > 0, got {duration_s:g}")
+        if not (duration_s > 0 and math.isfinite(duration_s)):
+            raise ConfigError(f"--duration: must be a finite number of seconds > 0, got {duration_s:g}")
+        if round(duration_s * loop.rate_hz) < 1:
+            raise ConfigError(f"--duration: {duration_s:g} s is shorter than one period at {loop.rate_hz:g} Hz")
         loop = dataclasses.replace(loop, duration_s=duration_s)
     resolved = {**cfg.resolved, "loop": {**cfg.resolved["loop"], "clock": loop.clock, "duration_s": loop.duration_s}}
     return dataclasses.replace(cfg, loop=loop, resolved=resolved)

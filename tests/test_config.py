@@ -87,7 +87,21 @@ def test_damiao_replies_must_be_told_apart():
 
 def test_cli_bad_input_exits_2_with_one_line(tmp_path):
     (tmp_path / "a_directory").mkdir()
+    (tmp_path / "notes.txt").write_text("not a log")
+    log = tmp_path / "short.mcap"
+    assert _hil("run", str(MAIN), "--duration", "0.2", "--out", str(log), cwd=tmp_path).returncode == 0
     cases = [
+        ("run", str(MAIN), "--duration", "inf"),
+        ("run", str(MAIN), "--duration", "0.0001"),  # less than one period at 1 kHz
+        ("run", "/dev/zero"),  # would be read until memory runs out
+        ("run", str(MAIN), "--live", "99999"),
+        ("run", str(MAIN), "--live", "-1"),
+        ("run", str(MAIN), "--out", str(tmp_path / "notes.txt")),
+        ("run", str(MAIN), "--out", str(log)),  # a log, without --force
+        ("scan", str(MAIN), "--timeout", "-1"),
+        ("scan", str(MAIN), "--timeout", "nan"),
+        ("analyze", str(log), "--window", "5:6"),  # past the end
+        ("run", str(MAIN), "--clock", "sundial"),
         ("run", str(MAIN), "--out", str(tmp_path / "a_directory")),
         ("run", str(MAIN), "--set", "loop.rate_hz.x=1"),
         ("run", str(MAIN), "--set", "controller.kp=[1,2,3]"),

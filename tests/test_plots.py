@@ -281,7 +281,7 @@ def test_bad_inputs(logs, tmp_path):
                     "different reference spaces")
     _one_line_error(_hil("compare", log, log, "--window", "3:1", cwd=tmp_path), "--window")
     _one_line_error(_hil("analyze", log, "--window", "5:6", "--plot", str(tmp_path / "o.png"), cwd=tmp_path),
-                    "no ticks to plot")
+                    "--window 5:6: no tick there (the log runs from 0 to")
     assert not (tmp_path / "o.png").exists() and not (tmp_path / "c.png").exists()
     # mixed spaces are fine for the table
     r = _hil("compare", log, str(logs["task"]), "--json", cwd=tmp_path)
