@@ -91,12 +91,13 @@ def cmd_run(args) -> int:
         lines.append(f"bus {bus.name} ({bus.interface}:{bus.channel}): {joints} joints, {sensors} sensors at "
                      f"{cfg.loop.rate_hz:g} Hz: {load.bits_per_tick * cfg.loop.rate_hz / 1e3:.0f} kbit/s worst case, "
                      f"{100 * load.load:.0f}% of {bus.bitrate / 1e6:g} Mbit/s")
+    def announce(live_url: str | None) -> None:
+        live = [f"live view for Foxglove at {live_url} (open a Foxglove WebSocket connection)"] if live_url else []
+        print("\n".join(lines + live), file=sys.stderr, flush=True)
+
     try:
-        if args.live is not None:
-            lines.append(f"live view for Foxglove at ws://127.0.0.1:{args.live} (open a Foxglove WebSocket connection)")
-        result = run(cfg, Path(args.out) if args.out else None, progress=True,
-                     announce=lambda: print("\n".join(lines), file=sys.stderr, flush=True), live_port=args.live,
-                     force=args.force)
+        result = run(cfg, Path(args.out) if args.out else None, progress=True, announce=announce,
+                     live_port=args.live, force=args.force)
     except KeyboardInterrupt:
         print("hil: interrupted; drivers stopped, log closed", file=sys.stderr)
         return 130

@@ -157,6 +157,7 @@ class RingLog:
         if reply[0] != "ready":  # bad input (a path that cannot be written, a port in use), not a failure
             self.process.join(5.0)
             raise OSError(reply[1])
+        self.live_port: int | None = reply[1]
 
     # -- the loop's side ---------------------------------------------------
     def tick(self, t_s: float, k: int, state, ref, requested, cmd, internals: dict, timing: dict) -> None:
@@ -370,7 +371,7 @@ def _writer_main(mm, n_slots: int, free, filled, conn, parent_pid: int, log_args
     except Exception as e:  # the file cannot be opened, the port is taken: say so, one line
         conn.send(("error", str(e).splitlines()[0] if str(e) else type(e).__name__))
         return
-    conn.send(("ready", None))
+    conn.send(("ready", None if view is None else view.port))  # the port bound (``port = 0``: a free one)
     reader = _RingReader(mm, n_slots, free)
     try:
         while True:

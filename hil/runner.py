@@ -154,7 +154,8 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         force: bool = False) -> RunResult:
     """Run the loop for ``cfg``. However it ends, every driver gets its stop action
     and leaves torque mode, the simulated plant stops, and the log is closed.
-    ``announce()`` is called once everything is open, just before the drivers are
+    ``announce(live_url)`` is called once everything is open (``live_url``: where the live
+    view listens, or None), just before the drivers are
     enabled. ``result`` (optional) counts the ticks even when the run raises;
     ``plant_hook(plant)`` sees an in-process simulated plant (tests, the fault matrix).
     ``live_port``: also stream the log's channels to Foxglove on 127.0.0.1 (:mod:`hil.live`).
@@ -217,7 +218,8 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
             for link in links:
                 link.connect(clock.settle)
             if announce is not None:
-                announce()
+                port = getattr(log, "live_port", None) or getattr(getattr(log, "live", None), "port", None)
+                announce(None if live_port is None else f"ws://127.0.0.1:{port}")
             arm.enable(clock)
             clock.start()
             log.event(0.0, "start", f"{cfg.controller_kind} on {len(cfg.joints)} joints, "

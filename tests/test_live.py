@@ -479,3 +479,17 @@ def test_the_tee_feeds_the_log_and_the_view(live, tmp_path):
     with open(tmp_path / "run.mcap", "rb") as f:
         topics = [c.topic for _, c, _ in make_reader(f).iter_messages()]
     assert topics.count(TICK_TOPIC) == 3 and topics.count("/events") == 1
+
+
+@pytest.mark.parametrize("writer", ["process", "inline"])
+def test_run_with_live_port_0_announces_the_port_it_opened(tmp_path, writer):
+    """--live 0 takes a free port; the announcement names it, not 0 (the view lives in the
+    log's writer process by default, in the loop's process with writer = "inline")."""
+    import subprocess
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(ROOT / "configs" / "two_link_pd.toml"),
+                        "--duration", "0.2", "--live", "0", "--out", str(tmp_path / "l.mcap"),
+                        "--set", f'log.writer="{writer}"'], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    assert r.returncode == 0, r.stderr
+    line = next(x for x in r.stderr.splitlines() if x.startswith("live view for Foxglove at "))
+    port = int(re.search(r"ws://127\.0\.0\.1:(\d+) ", line)[1])
+    assert 0 < port <= 65535
