@@ -51,7 +51,7 @@ from hil.runner import run, with_overrides
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 START, END = "<!-- bench:start -->", "<!-- bench:end -->"
-SECTIONS = ("lockstep", "inprocess", "process", "priority", "hog", "arm6", "analysis")
+SECTIONS = ("lockstep", "writer", "inprocess", "process", "priority", "hog", "arm6", "analysis")
 SPINS = (("default sleep-then-spin", ()), ("spinning the whole period (`loop.spin_s = 0.001`)", ("loop.spin_s=0.001",)),
          ("spinning, on a CPU of its own (`spin_s = 0.001`, `cpu = 1`)", ("loop.spin_s=0.001", "loop.cpu=1")))
 STAGES = ("read_us", "control_us", "write_us", "compute_us", "log_us")
@@ -198,6 +198,34 @@ def hog_section(runs: int, duration_s: float, tmp: Path) -> dict:
             "compute": (_pct(pooled, 50), _pct(pooled, 99)) if pooled.size else None}
 
 
+def writer_speed(ticks: int, tmp: Path) -> dict:
+    """Ticks per second the log takes: encoded in the caller's thread (McapLog), and through
+    the ring to the writer process until the file is finished (RingLog, as a lockstep run)."""
+    from hil.log import McapLog
+    from hil.log_writer import RingLog
+    from hil.safety import SafeCommand
+    from hil.signals import JointState, Reference
+    rng = np.random.default_rng(0)
+    keys = ("scheduled_s", "start_s", "lateness_us", "read_us", "control_us", "write_us", "compute_us", "log_us")
+    items = []
+    for k in range(ticks):  # the main job's shapes: 2 joints, Slotine-Li's S, a_hat (8) and V
+        q = rng.normal(size=2)
+        items.append((k * 1e-3, k, JointState(q, q, q, np.zeros(2, dtype=np.int64)), Reference(q, q, q), q,
+                      SafeCommand(q, np.zeros(2, dtype=bool), False),
+                      {"S": q, "a_hat": rng.normal(size=8), "V": float(k)},
+                      {key: 1.0 for key in keys} | {"overrun": False}))
+    out = {}
+    for name, make in (("inline", lambda p: McapLog(p, {}, ["a", "b"], ("S", "a_hat", "V"))),
+                       ("process", lambda p: RingLog(p, {}, ["a", "b"], ("S", "a_hat", "V"), blocking=True))):
+        log = make(tmp / f"writer-{name}.mcap")
+        t = time.perf_counter()
+        for item in items:
+            log.tick(*item)
+        log.close()
+        out[name] = ticks / (time.perf_counter() - t)
+    return out
+
+
 def analysis_speed(duration_s: float, out: Path) -> dict:
     res = run(_config("two_link_pd.toml", "lockstep", duration_s), out)
     t = time.perf_counter()
@@ -236,6 +264,8 @@ def run_bench(sections, quick: bool) -> dict:
             for config in ("two_link_sim.toml", "arm6_pid_mrac.toml"):
                 _guarded(results, ("lockstep", config), f"lockstep {config}", lockstep_case, config, d,
                          tmp / f"lockstep-{config}.mcap")
+        if "writer" in sections:
+            _guarded(results, "writer", "log writer speed", writer_speed, 5000 if quick else 20000, tmp)
         if "inprocess" in sections:
             for label, extra in SPINS:
                 _guarded(results, ("inprocess", label), f"realtime two_link_sim.toml, {label}", realtime_case,
@@ -367,6 +397,13 @@ def report(res: dict) -> tuple[str, list[tuple[str, str, bool | None]]]:
                        not stopped and p99 <= 100.0)
                 target(f"`{c}` at SCHED_FIFO {PRIORITY}: overruns ≤ 0.1%", f"{over:.2f}%{stopped}",
                        not stopped and over <= 0.1)
+
+    if "writer" in res:
+        w = res["writer"]
+        lines += ["Log writer: " + (f"failed: {w['error']}" if "error" in w else
+                                    f"{w['inline']:,.0f} ticks/s encoded in the caller's thread, {w['process']:,.0f} "
+                                    f"ticks/s through the ring to the writer process until the file is finished "
+                                    f"(the main job's tick)."), ""]
 
     rows = [(label, res[("inprocess", label)]) for label, _ in SPINS if ("inprocess", label) in res]
     if rows:

@@ -96,6 +96,24 @@ class TickLayout:
     def record_bytes(self) -> int:
         return 8 * (self.n_array_values + len(self.scalars))
 
+    def scalar_struct(self) -> struct.Struct:
+        """The scalars' part of a record: 8 bytes each (a double, an int64 or a padded bool)."""
+        return struct.Struct("<" + "".join("d" if c == "f" else "q" if c == "i" else "?7x" for _, c in self.scalars))
+
+    def to_json(self) -> bytes:
+        return orjson.dumps([self.arrays, self.scalars, self.internal_arrays, self.internal_scalars, self.timing])
+
+    @classmethod
+    def from_json(cls, data: bytes) -> TickLayout:
+        arrays, scalars, ia, isc, timing = orjson.loads(data)
+        return cls(tuple((p, d, tuple(s)) for p, d, s in arrays), tuple(map(tuple, scalars)), tuple(ia), tuple(isc),
+                   tuple(timing))
+
+    def arrays_of(self, state, ref, requested, cmd, internals: dict) -> tuple:
+        """A tick's arrays in record order."""
+        return (state.q, state.qd, state.tau_meas, state.age_ticks, state.force_n, ref.q_d, ref.qd_d, ref.qdd_d,
+                requested, cmd.tau_nm, cmd.clamped, *[internals[n] for n in self.internal_arrays])
+
 
 def _kind(path: str, x) -> str:
     if isinstance(x, (bool, np.bool_)):
@@ -185,9 +203,7 @@ class RingLog:
         if view is None:  # made on first use, so the first tick does not pay for the whole ring
             view = self._views[slot] = np.ndarray(self._n_arr, np.float64, self._mm, slot * SLOT_BYTES + _HEAD.size)
         try:
-            np.concatenate((state.q, state.qd, state.tau_meas, state.age_ticks, state.force_n, ref.q_d, ref.qd_d,
-                            ref.qdd_d, requested, cmd.tau_nm, cmd.clamped,
-                            *[internals[n] for n in lay.internal_arrays]), out=view, casting="unsafe")
+            np.concatenate(lay.arrays_of(state, ref, requested, cmd, internals), out=view, casting="unsafe")
             self._scalar.pack_into(self._mm, slot * SLOT_BYTES + self._scalar_at, t_s, k,
                                    *[internals[n] for n in lay.internal_scalars], *timing.values())
         except (ValueError, TypeError, struct.error):  # a signal changed shape: a new layout, then this tick
@@ -260,13 +276,11 @@ class RingLog:
     # -- internals -----------------------------------------------------------
     def _start(self, state, ref, requested, cmd, internals, timing) -> None:
         lay = self._layout = TickLayout.of(state, ref, requested, cmd, internals, timing, self.internals)
-        self._put(_LAYOUT, orjson.dumps([list(lay.arrays), list(lay.scalars), list(lay.internal_arrays),
-                                         list(lay.internal_scalars), list(lay.timing)]), wait=True)
+        self._put(_LAYOUT, lay.to_json(), wait=True)
         n_arr = lay.n_array_values
         self._tick_bytes = lay.record_bytes()
         self._tick_slots = self._slots_for(self._tick_bytes)
-        self._scalar = struct.Struct("<" + "".join("d" if c == "f" else "q" if c == "i" else "?7x"
-                                                   for _, c in lay.scalars))
+        self._scalar = lay.scalar_struct()
         if self._tick_slots == 1:
             # one view per slot of the arrays' part (the copy needs no slicing), kept per layout
             self._views = self._views_of.setdefault(n_arr, [None] * self._n)
@@ -275,9 +289,7 @@ class RingLog:
     def _pack(self, t_s, k, state, ref, requested, cmd, internals, timing) -> bytes:
         """A tick as bytes (the slow path: ticks longer than a slot, a new layout)."""
         lay = self._layout
-        vec = np.concatenate((state.q, state.qd, state.tau_meas, state.age_ticks, state.force_n, ref.q_d, ref.qd_d,
-                              ref.qdd_d, requested, cmd.tau_nm, cmd.clamped,
-                              *[internals[n] for n in lay.internal_arrays]), dtype=np.float64, casting="unsafe")
+        vec = np.concatenate(lay.arrays_of(state, ref, requested, cmd, internals), dtype=np.float64, casting="unsafe")
         return vec.tobytes() + self._scalar.pack(t_s, k, *[internals[n] for n in lay.internal_scalars],
                                                  *timing.values())
 
@@ -428,11 +440,8 @@ class _RingReader:
         elif kind == _METADATA:
             sink.metadata(*orjson.loads(data))
         elif kind == _LAYOUT:
-            arrays, scalars, ia, isc, timing = orjson.loads(data)
-            self.layout = TickLayout(tuple((p, d, tuple(s)) for p, d, s in arrays), tuple(map(tuple, scalars)),
-                                     tuple(ia), tuple(isc), tuple(timing))
-            self._scalar = struct.Struct("<" + "".join("d" if c == "f" else "q" if c == "i" else "?7x"
-                                                       for _, c in self.layout.scalars))
+            self.layout = TickLayout.from_json(data)
+            self._scalar = self.layout.scalar_struct()
             self._slices, start = [], 0
             for path, dtype, shape in self.layout.arrays:
                 end = start + int(np.prod(shape))

@@ -297,25 +297,23 @@ class SafetyLayer:
         self.last = safe
         return SafeCommand(safe, (safe != tau) | ~finite, not bool(finite.all()), events)
 
+    def _plain(self, a) -> bool:
+        """A float64 array of one value per joint (what the fast paths' plain floats mirror)."""
+        return getattr(a, "dtype", None) is _F8 and a.shape == self._shape
+
     def _apply_fast(self, tau: np.ndarray, t_s: float, state: JointState | None) -> SafeCommand | None:
         """apply() in plain floats for the common tick: every torque finite, no spring-damper
         joint, none beyond (or still braking from) a soft limit, so the soft bounds are +-inf.
         Each clamp is numpy's minimum/maximum, which returns one of its operands; a tie with a
         bound (where numpy's choice shows only in the sign of a zero) or a non-finite bound
         returns None, and apply() takes its full path."""
-        try:
-            if tau.dtype is not _F8 or tau.shape != self._shape:
-                return None
-        except AttributeError:
+        if not self._plain(tau):
             return None
         if state is not None:
             if self._any_spring or self._any_braking:
                 return None
             q = state.q
-            try:
-                if q.dtype is not _F8 or q.shape != self._shape:
-                    return None
-            except AttributeError:
+            if not self._plain(q):
                 return None
             for x, (lo, hi) in zip(q.tolist(), self._soft):
                 if not lo <= x <= hi:
@@ -326,13 +324,9 @@ class SafetyLayer:
         ramp = lim.soft_start_s > 0.0 and t_s < lim.soft_start_s
         r = t_s / lim.soft_start_s if ramp else 1.0
         if step is not None:
-            last = self.last
-            try:
-                if last.dtype is not _F8 or last.shape != self._shape:
-                    return None
-            except AttributeError:
+            if not self._plain(self.last):
                 return None
-            last = last.tolist()
+            last = self.last.tolist()
         out, clamped = self._out, self._clamped
         for i, (x, limit) in enumerate(zip(tau.tolist(), self._torque)):
             if not -_INF < x < _INF:
