@@ -113,6 +113,8 @@ def cmd_run(args) -> int:
     except OSError as e:
         print(f"hil: {e}", file=sys.stderr)
         return 2
+    if result.log_error is not None:  # [log] on_write_error = "continue": the run went on unlogged
+        return _report_unlogged(result)
     m = analyze(result.log_path)
     speed = result.loop.ticks * cfg.loop.period_s / result.wall_s if result.wall_s > 0 else float("inf")
     print(format_summary(m))
@@ -122,6 +124,20 @@ def cmd_run(args) -> int:
         print(f"hil: the log lost {result.dropped_ticks} ticks (disk too slow)", file=sys.stderr)
         return 3
     return 0
+
+
+def _report_unlogged(result) -> int:
+    """The end of a run whose log stopped taking ticks: what the file holds, exit 3."""
+    try:
+        m = analyze(result.log_path)
+        print(format_summary(m))
+        held = m["ticks"]
+    except LogError:  # nothing readable reached the disk
+        held = 0
+    print(f"log: {result.log_path}")
+    print(f"hil: {result.log_error}; the run went on to its end: the log holds {held} of its "
+          f"{result.loop.ticks} ticks", file=sys.stderr)
+    return 3
 
 
 def cmd_zero(args) -> int:

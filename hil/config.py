@@ -162,6 +162,7 @@ class LogConfig:
     path: Path | None  # None: runs/<config stem>-<start time>.mcap, never overwriting
     flush_interval_s: float  # at most this much of the log is lost if the process is killed
     writer: str = "process"  # "process": a writer process fed by a shared-memory ring; "inline": the loop's thread
+    on_write_error: str = "stop"  # a failed write (a full disk): "stop" the run safely, or "continue" unlogged
 
 
 @dataclass(frozen=True)
@@ -672,6 +673,7 @@ def _fault(t: Table, joint_names: list[str], plant: PlantConfig) -> Fault:
 def _log(t: Table, source: Path) -> LogConfig:
     path = t.string("path", None)
     cfg = LogConfig(Path(path) if path else None, t.number("flush_interval_s", 0.5, min=0.01, max=1.0),
-                    t.string("writer", "process", choices=("process", "inline")))
+                    t.string("writer", "process", choices=("process", "inline")),
+                    t.string("on_write_error", "stop", choices=("stop", "continue")))
     t.done()
     return cfg

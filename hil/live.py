@@ -218,8 +218,8 @@ class LiveView:
 class LiveTee:
     """A log that also feeds a live view: hand it wherever the :class:`hil.log.McapLog` goes.
 
-    ``tick`` and ``event`` go to both (the log first); ``metadata`` and
-    ``dropped_ticks`` are the log's. Both are closed by their owner, not here.
+    ``tick`` and ``event`` go to both (the log first); ``metadata``,
+    ``dropped_ticks`` and ``write_error`` are the log's. Both are closed by their owner, not here.
     """
 
     def __init__(self, log, live: LiveView):
@@ -240,3 +240,7 @@ class LiveTee:
     @property
     def dropped_ticks(self) -> int:
         return self.log.dropped_ticks
+
+    @property
+    def write_error(self) -> str | None:
+        return self.log.write_error

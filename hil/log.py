@@ -30,6 +30,10 @@ The file is flushed (and fsynced) every ``flush_interval_s`` of wall time, so a
 killed process loses at most that much. :class:`McapLog` writes in the caller's
 thread; a run normally writes through :class:`hil.log_writer.RingLog`, which
 feeds the same class in a writer process of its own.
+
+A failed write (a full disk) is a :class:`LogWriterError` naming the file; with
+``on_write_error = "continue"`` the run goes on without its log instead, counting
+the ticks it could not log (``[log] on_write_error``).
 """
 from __future__ import annotations
 
@@ -125,13 +129,38 @@ def encode(payload: dict) -> bytes:
     return orjson.dumps(payload, option=_OPT)
 
 
+class LogWriterError(OSError):
+    """Writing the log failed, or its writer process died; ``str()`` says why and names the file."""
+
+
+def write_failure(log, t_s: float, message: str) -> None:
+    """What a log does when it first cannot write at run time ``t_s`` (``log`` has
+    ``on_write_error``, ``write_error``, ``dropped_ticks``, ``events`` and ``warn``):
+    raise, or note it and go on without the file."""
+    log.write_error = message
+    if log.on_write_error == "stop":
+        raise LogWriterError(message)
+    log.dropped_ticks += 1  # this tick
+    log.events.append((t_s, "log_write_error", f"{message}; the run goes on without its log"))
+    if log.warn is not None:
+        log.warn(f"{message}; the run goes on without its log (log.on_write_error = \"continue\")")
+
+
 class McapLog:
     """Writes the log in the caller's thread. ``start_ns`` (Unix epoch ns of t = 0)
-    defaults to now. Raises OSError naming the file if it cannot be written."""
+    defaults to now. Raises OSError naming the file if it cannot be opened.
+
+    A failed write raises :class:`LogWriterError` (``on_write_error = "stop"``), or
+    (``"continue"``) is kept in :attr:`write_error`, told to ``warn(line)``, and every
+    later tick is counted in :attr:`dropped_ticks` instead of written; events are kept
+    in :attr:`events` either way."""
 
     def __init__(self, path: Path, config: dict, joint_names: list[str], controller_internals: tuple[str, ...],
-                 flush_interval_s: float = 0.5, reference_space: str = "joint", start_ns: int | None = None):
+                 flush_interval_s: float = 0.5, reference_space: str = "joint", start_ns: int | None = None,
+                 on_write_error: str = "stop", warn=None):
         self.path = Path(path)
+        self.on_write_error, self.warn = on_write_error, warn
+        self.write_error: str | None = None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb")
@@ -151,7 +180,7 @@ class McapLog:
                                             "joints": ",".join(joint_names)})
         self.ticks_written = 0
         self._columns = ColumnBuffer()
-        self.dropped_ticks = 0  # never: this writer blocks the caller instead
+        self.dropped_ticks = 0  # only after a failed write: the caller waits for the disk otherwise
         self.events: list[tuple[float, str, str]] = []
 
     def _channel(self, topic: str, schema_name: str, schema: bytes) -> int:
@@ -160,6 +189,15 @@ class McapLog:
                                         metadata=self._channel_metadata)
 
     def tick(self, t_s: float, k: int, state, ref, requested, cmd, internals: dict, timing: dict) -> None:
+        if self.write_error is not None:
+            self.dropped_ticks += 1
+            return
+        try:
+            self._tick(t_s, k, state, ref, requested, cmd, internals, timing)
+        except OSError as e:
+            write_failure(self, t_s, f"writing {self.path} failed: {e} (at t = {t_s:.3f} s)")
+
+    def _tick(self, t_s: float, k: int, state, ref, requested, cmd, internals: dict, timing: dict) -> None:
         if TICK_TOPIC not in self._ch:  # the first tick gives each internal its JSON type
             self._ch[TICK_TOPIC] = self._channel(TICK_TOPIC, *tick_schema(internals, self.internals,
                                                                           self._reference_space))
@@ -175,8 +213,13 @@ class McapLog:
 
     def event(self, t_s: float, kind: str, message: str) -> None:
         self.events.append((t_s, kind, message))
-        self._add("/events", t_s, event_payload(t_s, kind, message))
-        self._maybe_flush()
+        if self.write_error is not None:
+            return  # kept in :attr:`events`
+        try:
+            self._add("/events", t_s, event_payload(t_s, kind, message))
+            self._maybe_flush()
+        except OSError as e:
+            write_failure(self, t_s, f"writing {self.path} failed: {e} (at t = {t_s:.3f} s)")
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         """A metadata record (written before the first tick)."""
@@ -200,9 +243,19 @@ class McapLog:
             self._w.add_attachment(t_ns, t_ns, f"{COLUMNS_NAME}/{self.ticks_written:012d}", COLUMNS_MEDIA_TYPE, data)
 
     def close(self) -> None:
-        """Finish the file (the last columnar block, summary and index) and close it."""
+        """Finish the file (the last columnar block, summary and index) and close it.
+        Raises :class:`LogWriterError` if that fails or a write failed before (``"stop"``)."""
+        t = self.events[-1][0] if self.events else 0.0
         try:
-            self._write_block(self.events[-1][0] if self.events else 0.0)
-            self._w.finish()
+            if self.write_error is None:
+                self._write_block(t)
+                self._w.finish()
+        except OSError as e:
+            self.write_error = f"writing {self.path} failed: {e} (closing it)"
         finally:
-            self._file.close()
+            try:
+                self._file.close()
+            except OSError as e:  # the last buffered bytes did not reach the disk
+                self.write_error = self.write_error or f"writing {self.path} failed: {e} (closing it)"
+        if self.write_error is not None and self.on_write_error == "stop":
+            raise LogWriterError(self.write_error)

@@ -21,7 +21,8 @@ What is never lost, and what is reported:
 * The writer dies (killed, or the disk failed: it reports why before exiting):
   the next :meth:`RingLog.tick` raises :class:`LogWriterError`, so the run stops
   safely within a tick; the file holds what the writer had flushed, as a
-  killed in-process run's would.
+  killed in-process run's would. With ``on_write_error = "continue"`` the run
+  goes on instead, as :class:`hil.log.McapLog` says.
 * The loop's process dies: the writer sees its parent gone, writes what is in
   the ring and finishes the file (summary and index), so the log is whole up to
   the last tick the loop copied.
@@ -44,7 +45,7 @@ from types import SimpleNamespace
 import numpy as np
 import orjson
 
-from hil.log import McapLog
+from hil.log import LogWriterError, McapLog, write_failure
 
 SLOT_BYTES = 1024
 _HEAD = struct.Struct("<II")  # record kind, record length [bytes] (first slot of a record only)
@@ -52,10 +53,6 @@ _TICK, _EVENT, _METADATA, _LAYOUT, _CLOSE = 1, 2, 3, 4, 5
 _STATE = ("q", "qd", "tau_meas", "age_ticks", "force_n")
 _REF = ("q_d", "qd_d", "qdd_d")
 _CMD = ("tau_nm", "clamped")
-
-
-class LogWriterError(OSError):
-    """The log writer process failed or died; ``str()`` says why and names the file."""
 
 
 @dataclass(frozen=True)
@@ -131,13 +128,17 @@ class RingLog:
 
     ``blocking``: wait for room when the ring is full (lockstep) instead of dropping
     the tick (realtime). ``ring_slots`` slots of :data:`SLOT_BYTES`. Raises OSError
-    (one line) if the writer cannot open the log or the live view.
+    (one line) if the writer cannot open the log or the live view. ``on_write_error``
+    and ``warn``: as :class:`hil.log.McapLog`'s, for a writer that failed or died.
     """
 
     def __init__(self, path: Path, config: dict, joint_names: list[str], controller_internals: tuple[str, ...],
                  flush_interval_s: float = 0.5, blocking: bool = False, ring_slots: int = 16384,
-                 reference_space: str = "joint", live: dict | None = None, start_ns: int | None = None):
+                 reference_space: str = "joint", live: dict | None = None, start_ns: int | None = None,
+                 on_write_error: str = "stop", warn=None):
         self.path = Path(path)
+        self.on_write_error, self.warn = on_write_error, warn
+        self.write_error: str | None = None
         self.internals = controller_internals
         self.blocking = blocking
         self.dropped_ticks = 0
@@ -179,9 +180,16 @@ class RingLog:
 
     # -- the loop's side ---------------------------------------------------
     def tick(self, t_s: float, k: int, state, ref, requested, cmd, internals: dict, timing: dict) -> None:
-        """Copy one tick into the ring. Raises :class:`LogWriterError` if the writer is gone."""
+        """Copy one tick into the ring. Raises :class:`LogWriterError` if the writer is gone
+        (``on_write_error = "stop"``)."""
         with self._lock:
-            self._tick(t_s, k, state, ref, requested, cmd, internals, timing)
+            if self.write_error is not None:
+                self.dropped_ticks += 1
+                return
+            try:
+                self._tick(t_s, k, state, ref, requested, cmd, internals, timing)
+            except LogWriterError as e:
+                write_failure(self, t_s, str(e))
 
     def _tick(self, t_s, k, state, ref, requested, cmd, internals, timing) -> None:
         if self._poll.poll(0):
@@ -219,7 +227,10 @@ class RingLog:
     def event(self, t_s: float, kind: str, message: str) -> None:
         """Never dropped: waits in this process while the ring is full."""
         with self._lock:
-            self._event(t_s, kind, message)
+            try:
+                self._event(t_s, kind, message)
+            except LogWriterError as e:
+                write_failure(self, t_s, str(e))
 
     def _event(self, t_s: float, kind: str, message: str) -> None:
         self.events.append((t_s, kind, message))
@@ -271,7 +282,9 @@ class RingLog:
             except BufferError:  # a caller still holds a view: the mapping goes with it
                 pass
         if self._dead is not None:
-            raise LogWriterError(self._dead)
+            self.write_error = self.write_error or self._dead
+            if self.on_write_error == "stop":
+                raise LogWriterError(self._dead)
 
     # -- internals -----------------------------------------------------------
     def _start(self, state, ref, requested, cmd, internals, timing) -> None:
@@ -403,7 +416,7 @@ def _writer_main(mm, n_slots: int, free, filled, conn, parent_pid: int, log_args
             view.close()
         log.close()
     except BaseException as e:  # the disk failed: tell the loop, which stops within a tick
-        conn.send(("error", f"writing {log_args['path']} failed: {e}"))
+        conn.send(("error", str(e) if isinstance(e, LogWriterError) else f"writing {log_args['path']} failed: {e}"))
         os._exit(1)
 
 

@@ -28,8 +28,8 @@ from hil.arm import ArmIO
 from hil.clock import LockstepClock, RealtimeClock, measure_floor
 from firmware_bridge.serial_board import SerialBoardLink
 from hil.config import SERIAL_BOARD, Config, ConfigError
-from hil.log import TICK_TOPIC, McapLog
-from hil.log_writer import LogWriterError, RingLog
+from hil.log import TICK_TOPIC, LogWriterError, McapLog
+from hil.log_writer import RingLog
 from hil.loop import LoopResult, run_loop
 from hil.safety import SafetyLayer, SafetyLimits
 from sim_plant.drivers import SIM_DRIVERS
@@ -54,6 +54,7 @@ class RunResult:
     loop: LoopResult
     wall_s: float
     dropped_ticks: int
+    log_error: str | None = None  # writing the log failed and the run went on ([log] on_write_error)
 
 
 def claim_log_path(cfg: Config, out: Path | str | None = None, force: bool = False) -> Path:
@@ -245,6 +246,8 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
                   + "".join(f"; {v} {k.replace('_', ' ')}" for k, v in counts.items() if v)
                   + (f"; the simulated drivers ignored {ignored} frames" if ignored else ""))
         wall = time.perf_counter() - wall0
+    if log.write_error is not None:  # "continue": the run went on; the file holds what was written
+        return RunResult(log_path, result, wall, log.dropped_ticks, log.write_error)
     check_log(log_path, result.ticks - log.dropped_ticks)
     return RunResult(log_path, result, wall, log.dropped_ticks)
 
@@ -420,12 +423,13 @@ def _open_log(stack: contextlib.ExitStack, cfg: Config, path: Path, controller, 
     ``[log] writer = "process"``: a writer process, which also serves the live view;
     "inline": the loop's thread writes (the live view in a thread of its own)."""
     args = (path, cfg.resolved, cfg.joint_names, controller.internals, cfg.log.flush_interval_s)
+    on_error = {"on_write_error": cfg.log.on_write_error, "warn": _warn}
     if cfg.log.writer == "process":
         log = RingLog(*args, blocking=lockstep, reference_space=cfg.trajectory.space,
-                      live=None if live_port is None else {"port": live_port})
+                      live=None if live_port is None else {"port": live_port}, **on_error)
         stack.callback(log.close)
         return log
-    log = McapLog(*args, reference_space=cfg.trajectory.space)
+    log = McapLog(*args, reference_space=cfg.trajectory.space, **on_error)
     stack.callback(log.close)
     if live_port is None:
         return log
@@ -438,6 +442,11 @@ def _open_log(stack: contextlib.ExitStack, cfg: Config, path: Path, controller, 
         raise RunError(str(e)) from None
     stack.callback(live.close)
     return LiveTee(log, live)
+
+
+def _warn(line: str) -> None:
+    """What the user must know at once, mid-run (a log that stopped taking ticks)."""
+    print(f"hil: {line}", file=sys.stderr, flush=True)
 
 
 def _stop(arm: ArmIO, clock, log: McapLog, cfg: Config, result: LoopResult) -> None:

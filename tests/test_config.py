@@ -38,6 +38,7 @@ MAIN = CONFIGS / "two_link_pd.toml"
     ("bus.interface='pcan'", "bus.interface: a simulated plant runs on the 'inproc' or 'virtual' interface"),
     ("trajectory.frequency_hz=[1, true]", "trajectory.frequency_hz: expected a number or an array of 2 numbers, got a boolean"),
     ("log.flush_interval_s=5", "log.flush_interval_s: must be <= 1, got 5"),
+    ("log.on_write_error=\"ignore\"", "log.on_write_error: unknown value 'ignore'; expected one of continue, stop"),
     ("loop.rate_hz=nan", "loop.rate_hz: must be a finite number, got nan"),
     ("joints.0.torque_limit=inf", "joints[0].torque_limit: must be a finite number, got inf"),
     ("joints.0.position_min_rad=nan", "joints[0].position_min_rad: must be a finite number, got nan"),

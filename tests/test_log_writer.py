@@ -2,6 +2,7 @@
 a dead writer or a dead loop detected, a full ring counted and reported."""
 import multiprocessing as mp
 import os
+import re
 import signal
 import time
 
@@ -228,10 +229,51 @@ def test_a_full_disk_stops_the_run_within_a_tick_and_names_the_file(tmp_path, cl
                        timeout=120)
     assert r.returncode == 3, r.stderr
     last = r.stderr.strip().splitlines()[-1]
-    assert last == "hil: writing /dev/full failed: [Errno 28] No space left on device; drivers stopped", r.stderr
+    assert re.fullmatch(r"hil: writing /dev/full failed: \[Errno 28\] No space left on device "
+                        r"\(at t = \d+\.\d{3} s\); drivers stopped", last), r.stderr
     assert "Traceback" not in r.stderr
     if clock == "realtime":
         assert time.monotonic() - t0 < 15.0  # stopped at the first failed flush, not after 20 s
+
+
+@pytest.mark.parametrize("writer, clock", [("process", "lockstep"), ("inline", "lockstep"), ("process", "realtime")])
+def test_on_write_error_continue_runs_to_the_end_and_exits_3(tmp_path, writer, clock):
+    """``[log] on_write_error = "continue"``: the arm keeps its controller to the end of the
+    run (every tick ran), the user is told at once and at the end what the log holds; exit 3."""
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(CONFIGS / "two_link_pd.toml"), "--clock", clock,
+                        "--duration", "2", "--out", "/dev/full", "--set", f'log.writer="{writer}"',
+                        "--set", 'log.on_write_error="continue"'], capture_output=True, text=True, cwd=tmp_path,
+                       timeout=120)
+    assert r.returncode == 3, r.stderr
+    assert "Traceback" not in r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert re.fullmatch(r"hil: writing /dev/full failed: \[Errno 28\] No space left on device \(at t = \d+\.\d{3} s\)"
+                        r"; the run went on to its end: the log holds 0 of its 2000 ticks", last), r.stderr
+
+
+def test_a_writer_that_dies_with_on_write_error_continue_leaves_the_loop_running(tmp_path):
+    warned = []
+    log = RingLog(tmp_path / "c.mcap", {}, JOINTS, ("S", "a_hat", "V"), blocking=True, flush_interval_s=0.01,
+                  on_write_error="continue", warn=warned.append)
+    ticks = _ticks(10_000)
+    for _ in range(500):
+        log.tick(*next(ticks))
+    time.sleep(0.1)
+    os.kill(log.process.pid, signal.SIGKILL)
+    log.process.join(5.0)
+    for _ in range(300):  # no raise: each tick is counted instead
+        log.tick(*next(ticks))
+    log.event(0.8, "stop", "completed")
+    log.close()  # no raise either: the caller reads write_error
+    assert log.dropped_ticks == 300
+    assert re.fullmatch(r"the log writer process died \(killed by signal 9\); .*c\.mcap holds what it had flushed",
+                        log.write_error)
+    assert len(warned) == 1 and warned[0].startswith(log.write_error), warned
+    assert [e[1] for e in log.events] == ["log_write_error", "stop"]  # kept, though the file could not take them
+    held = read_log(tmp_path / "c.mcap")
+    assert held.recovered and len(held.topics["/timing"]["tick"]) <= 500
 
 
 def test_two_runs_started_together_get_a_log_each(tmp_path):
