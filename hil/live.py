@@ -34,8 +34,9 @@ from hil.log import (EVENTS_SCHEMA, REFERENCE_KEYS, TICK_TOPIC, encode, event_pa
 INSTALL_HINT = "pip install '.[live]'"
 
 
-class LiveViewError(Exception):
-    """The live view could not start; ``str()`` is one line."""
+class LiveViewError(OSError):
+    """The live view could not start (its package missing, its port taken); ``str()`` is
+    one line. ``hil`` exits 2, as for a log path it cannot write."""
 
 
 class _SdkLogSink(logging.Handler):

@@ -384,16 +384,17 @@ def _writer_main(mm, n_slots: int, free, filled, conn, parent_pid: int, log_args
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    view = None
     try:
-        log = McapLog(**log_args)
-        sink = log
-        view = None
-        if live is not None:
+        if live is not None:  # before the file: a view that cannot start leaves the claimed file empty
             from hil.live import LiveTee, LiveView
             view = LiveView(log_args["joint_names"], log_args["controller_internals"], log_args["reference_space"],
-                            start_ns=log.start_ns, **live)
-            sink = LiveTee(log, view)
+                            start_ns=log_args["start_ns"], **live)
+        log = McapLog(**log_args)
+        sink = log if view is None else LiveTee(log, view)
     except Exception as e:  # the file cannot be opened, the port is taken: say so, one line
+        if view is not None:
+            view.close()
         conn.send(("error", str(e).splitlines()[0] if str(e) else type(e).__name__))
         return
     conn.send(("ready", None if view is None else view.port))  # the port bound (``port = 0``: a free one)

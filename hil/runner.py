@@ -429,18 +429,18 @@ def _open_log(stack: contextlib.ExitStack, cfg: Config, path: Path, controller, 
                       live=None if live_port is None else {"port": live_port}, **on_error)
         stack.callback(log.close)
         return log
-    log = McapLog(*args, reference_space=cfg.trajectory.space, **on_error)
-    stack.callback(log.close)
     if live_port is None:
+        log = McapLog(*args, reference_space=cfg.trajectory.space, **on_error)
+        stack.callback(log.close)
         return log
-    from hil.live import LiveTee, LiveView, LiveViewError
+    from hil.live import LiveTee, LiveView
 
-    try:
-        live = LiveView(cfg.joint_names, controller.internals, cfg.trajectory.space, port=live_port,
-                        start_ns=log.start_ns)
-    except LiveViewError as e:
-        raise RunError(str(e)) from None
+    # the view first: one that cannot start (LiveViewError, an OSError: exit 2) leaves the claimed file empty
+    start_ns = time.time_ns()
+    live = LiveView(cfg.joint_names, controller.internals, cfg.trajectory.space, port=live_port, start_ns=start_ns)
     stack.callback(live.close)
+    log = McapLog(*args, reference_space=cfg.trajectory.space, start_ns=start_ns, **on_error)
+    stack.callback(log.close)
     return LiveTee(log, live)
 
 

@@ -493,3 +493,46 @@ def test_run_with_live_port_0_announces_the_port_it_opened(tmp_path, writer):
     line = next(x for x in r.stderr.splitlines() if x.startswith("live view for Foxglove at "))
     port = int(re.search(r"ws://127\.0\.0\.1:(\d+) ", line)[1])
     assert 0 < port <= 65535
+
+
+BLOCKED_IMPORT = """
+import sys
+sys.modules[sys.argv.pop(1)] = None  # `import <it>` raises ImportError, as when it is not installed
+from hil.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("writer", ["process", "inline"])
+@pytest.mark.parametrize("why", ["missing", "port in use"])
+def test_a_live_view_that_cannot_start_is_one_line_exit_2_and_no_log(tmp_path, writer, why):
+    """Either writer, a missing foxglove-sdk or a taken port: the same one line and exit 2,
+    before any driver is enabled, and no log of a run that never started."""
+    import subprocess
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1] if why == "port in use" else 0
+        blocked = "foxglove" if why == "missing" else "not_a_module_anyone_imports"
+        out = tmp_path / "never.mcap"
+        r = subprocess.run([sys.executable, "-c", BLOCKED_IMPORT, blocked, "run",
+                            str(ROOT / "configs" / "two_link_pd.toml"), "--duration", "0.2", "--live", str(port),
+                            "--out", str(out), "--set", f'log.writer="{writer}"'],
+                           capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    assert r.returncode == 2, r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert "Traceback" not in r.stderr and "drivers stopped" not in r.stderr, r.stderr
+    assert (("foxglove-sdk" in last and "pip install '.[live]'" in last) if why == "missing"
+            else f"127.0.0.1:{port}" in last and "in use" in last), last
+    assert not out.exists()
+
+
+def test_a_missing_matplotlib_is_exit_2_as_a_missing_foxglove_sdk_is(tmp_path):
+    import subprocess
+    from hil.config import load_config
+    from hil.runner import run
+    log = run(load_config(ROOT / "configs" / "two_link_pd.toml", ["loop.duration_s=0.05"]), tmp_path / "p.mcap").log_path
+    r = subprocess.run([sys.executable, "-c", BLOCKED_IMPORT, "matplotlib", "analyze", str(log), "--plot",
+                        str(tmp_path / "p.png")], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == "hil: --plot needs matplotlib (pip install 'hil-motor-runtime[plot]')"
