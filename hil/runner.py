@@ -322,7 +322,14 @@ def safety_layer(cfg: Config) -> SafetyLayer:
         max(1, math.ceil(sc.stale_feedback_s * cfg.loop.rate_hz)), cfg.loop.period_s, sc.soft_start_s,
         sc.torque_rate_limit_nm_s, sc.encoder_jump_rad, sc.frozen_feedback_ticks, sc.overrun_limit,
         sc.overrun_grace_s, sc.encoder_jump_gap_s, _feedback_period_ticks(cfg),
-        column("soft_k_position"), column("soft_k_velocity")))
+        column("soft_k_position"), column("soft_k_velocity"), *_encodable(cfg)))
+
+
+def _encodable(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """(|position| [rad], |velocity| [rad/s]) each joint's replies can carry; inf where floats do."""
+    serial = {b.name for b in cfg.buses if b.interface == SERIAL_BOARD}
+    ranges = [(math.inf, math.inf) if j.bus in serial else j.driver().encodable() for j in cfg.joints]
+    return np.array([p for p, _ in ranges], dtype=float), np.array([v for _, v in ranges], dtype=float)
 
 
 def _feedback_period_ticks(cfg: Config) -> np.ndarray:

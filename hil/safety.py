@@ -39,7 +39,7 @@ or cannot be mirrored bit for bit (a tie with a clamp bound, a non-float64 array
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -69,6 +69,10 @@ class SafetyLimits:
     feedback_period_ticks: np.ndarray | None = None  # per joint, ticks between fresh readings (None: 1)
     soft_k_position: np.ndarray | None = None  # 1/s per joint: spring-damper soft limits where > 0
     soft_k_velocity: np.ndarray | None = None  # N·m·s/rad per joint
+    # the largest |position| [rad] and |velocity| [rad/s] each joint's replies can carry (inf: a
+    # float protocol); a reading at the end of that range is pinned there, its true value unknown
+    encodable_rad: np.ndarray | None = None
+    encodable_rad_s: np.ndarray | None = None
 
     @classmethod
     def simple(cls, torque_nm, max_stale_ticks: int, **kw) -> "SafetyLimits":
@@ -100,10 +104,30 @@ class SafetyStop(Exception):
     """The safety layer stopped the run; ``str()`` says why, in one line."""
 
 
+#: how close to the end of its codec's range a reading counts as pinned there (relative): far
+#: below one quantum of any codec (25 rad in 16 bits: 3.8e-4 rad), far above rounding
+PINNED_FRACTION = 1e-6
+
+
+def _inside_encodable(limits: SafetyLimits) -> SafetyLimits:
+    """The limits with the hard position and velocity limits just inside what the replies can
+    carry, so a pinned reading is outside them and stops the run."""
+    lim, changes = limits, {}
+    if lim.encodable_rad is not None:
+        edge = np.asarray(lim.encodable_rad, dtype=float) * (1.0 - PINNED_FRACTION)
+        changes.update(position_min_rad=np.maximum(lim.position_min_rad, -edge),
+                       position_max_rad=np.minimum(lim.position_max_rad, edge))
+    if lim.encodable_rad_s is not None:
+        edge = np.asarray(lim.encodable_rad_s, dtype=float) * (1.0 - PINNED_FRACTION)
+        changes.update(velocity_max_rad_s=np.minimum(lim.velocity_max_rad_s, edge))
+    return replace(lim, **changes) if changes else lim
+
+
 class SafetyLayer:
     def __init__(self, names: list[str], limits: SafetyLimits):
         self.names = names
-        self.lim = limits
+        self.lim = _inside_encodable(limits)
+        limits = self.lim
         n = len(names)
         self.max_step_nm = None if limits.torque_rate_limit_nm_s is None else limits.torque_rate_limit_nm_s * limits.dt_s
         self.last = np.zeros(n)  # the drivers start at zero torque
@@ -188,13 +212,24 @@ class SafetyLayer:
         outside = np.flatnonzero((q < lim.position_min_rad) | (q > lim.position_max_rad))
         if outside.size:
             i = outside[0]
+            if (pinned := self._pinned(lim.encodable_rad, q, i, "position", "rad")) is not None:
+                return pinned
             return (f"joint {self.names[i]} at {q[i]:.4f} rad, outside its hard limits "
                     f"[{lim.position_min_rad[i]:g}, {lim.position_max_rad[i]:g}] rad")
         fast = np.flatnonzero(np.abs(qd) > lim.velocity_max_rad_s)
         if fast.size:
             i = fast[0]
+            if (pinned := self._pinned(lim.encodable_rad_s, qd, i, "velocity", "rad/s")) is not None:
+                return pinned
             return f"joint {self.names[i]} at {qd[i]:.3f} rad/s, beyond its velocity limit {lim.velocity_max_rad_s[i]:g} rad/s"
         return self._check_encoders(state)
+
+    def _pinned(self, encodable, x: np.ndarray, i: int, what: str, unit: str) -> str | None:
+        """The stop message for joint i's reading pinned at the end of its codec's range, or None."""
+        if encodable is None or not abs(x[i]) >= encodable[i] * (1.0 - PINNED_FRACTION):
+            return None
+        return (f"joint {self.names[i]} reads {what} {x[i]:.4f} {unit}, the end of what its driver's replies "
+                f"can carry (±{encodable[i]:g} {unit}): its true {what} is unknown")
 
     def _encoders_fast(self, state: JointState, ql: list, vl: list, al: list) -> bool:
         """The common tick of :meth:`_check_encoders` in plain floats, the same arithmetic in the

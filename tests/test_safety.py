@@ -125,7 +125,7 @@ def test_soft_limit_brakes_the_joint_before_its_hard_limit(tmp_path):
     assert np.array_equal(q_free[:50], q[:50])
     assert q_free.max() > soft + 0.25  # measured 0.896
     assert re.fullmatch(r"safety stop at t = 0\.084000 s: joint elbow at 0\.90\d+ rad, outside its hard limits "
-                        r"\[-inf, 0\.9\] rad", str(without.error))
+                        r"\[-12\.5, 0\.9\] rad", str(without.error))  # below: the end of the MIT codec's range
 
 
 def test_spring_damper_soft_limit_holds_the_joint_without_switching(tmp_path):
@@ -607,3 +607,49 @@ def test_a_dead_bus_during_a_damping_stop_does_not_keep_the_others_from_stopping
     assert dead.stopped and alive.stopped
     assert "damped b" in done and "a: its bus failed, zero torque instead" in done
     assert "except where the bus refused: can0" in done
+
+
+def test_a_reading_pinned_at_the_end_of_its_codec_stops_the_run():
+    """MIT replies carry ±12.5 rad in 16 bits: beyond it a reading pins at 12.5 exactly (the top
+    code), and the controller would push against a position it cannot see. The top code stops;
+    the code below it (one quantum inside) passes; a float protocol's joint (inf) is not judged."""
+    from firmware_bridge.protocols.mit import uint_to_float
+    top, below = uint_to_float(65535, -12.5, 12.5, 16), uint_to_float(65534, -12.5, 12.5, 16)
+    names = ["shoulder", "elbow", "wrist"]
+    lim = SafetyLimits.simple([5.0, 5.0, 5.0], 5, encodable_rad=np.array([12.5, 12.5, np.inf]),
+                              encodable_rad_s=np.array([50.0, 50.0, np.inf]))
+
+    def check(q, qd):
+        layer = SafetyLayer(names, lim)
+        return layer.check(JointState(np.array(q), np.array(qd), np.zeros(3), np.zeros(3, dtype=np.int64),
+                                      np.zeros(0)))
+    assert check([0.0, below, 1e6], [0.0, 49.99, 1e6]) is None
+    assert check([0.0, top, 0.0], [0.0, 0.0, 0.0]) == (
+        "joint elbow reads position 12.5000 rad, the end of what its driver's replies can carry (±12.5 rad): "
+        "its true position is unknown")
+    assert check([-top, 0.0, 0.0], [0.0, 0.0, 0.0]).startswith("joint shoulder reads position -12.5000 rad")
+    assert check([0.0, 0.0, 0.0], [0.0, -50.0, 0.0]) == (
+        "joint elbow reads velocity -50.0000 rad/s, the end of what its driver's replies can carry (±50 rad/s): "
+        "its true velocity is unknown")
+    inside = SafetyLimits.simple([5.0] * 3, 5, position_max_rad=np.array([1.0, 1.0, 1.0]),
+                                 encodable_rad=np.array([12.5, 12.5, np.inf]))
+    layer = SafetyLayer(names, inside)  # a tighter hard limit of the config's own is reported as such
+    msg = layer.check(JointState(np.array([0.0, 2.0, 0.0]), np.zeros(3), np.zeros(3), np.zeros(3, dtype=np.int64),
+                                 np.zeros(0)))
+    assert msg == "joint elbow at 2.0000 rad, outside its hard limits [-12.5, 1] rad"
+
+
+def test_a_joint_driven_past_its_codec_range_stops_safely_in_a_run(tmp_path):
+    """The elbow is asked to go to 13.5 rad; its MIT replies pin at 12.5 rad: the run stops
+    there, with zero torque sent, instead of holding the torque limit against a pinned reading."""
+    cfg = load_config(CONFIGS / "two_link_pd.toml", [
+        "loop.duration_s=6", "plant.gravity=0", "plant.q0_rad=[0.0, 10.5]", "trajectory.offset_rad=[0.0, 10.5]",
+        "trajectory.amplitude_rad=[0.0, 1.5]"])
+    res = LoopResult()
+    with pytest.raises(SafetyStop, match=r"joint elbow reads position 12\.5000 rad, the end of what its driver's "
+                                         r"replies can carry \(±12\.5 rad\)"):
+        run(cfg, tmp_path / "pin.mcap", result=res)
+    log = read_log(tmp_path / "pin.mcap")
+    q = log.topics["/joint_state"]["position_rad"][:, 1]
+    assert 12.4 < q[-1] < 12.5  # the last tick logged; the next one read 12.5 and stopped
+    assert [e["kind"] for e in log.events][-3:] == ["safety_stop", "stop", "stop_action"]
