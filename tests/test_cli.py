@@ -266,3 +266,25 @@ def test_no_floor_line_without_the_record(tmp_path):
     r = _hil("analyze", str(path), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "machine floor" not in r.stdout and "timing [us]" in r.stdout
+
+
+INTERRUPTED_IMPORT = """
+import builtins, sys
+real_import = builtins.__import__
+def ctrl_c_while_loading(name, *args, **kwargs):
+    if name == "mcap.reader":  # deep in the command's imports, as a Ctrl-C in the first 0.3 s lands
+        raise KeyboardInterrupt
+    return real_import(name, *args, **kwargs)
+builtins.__import__ = ctrl_c_while_loading
+from hil.entry import main
+sys.argv[1:] = ["analyze", "run.mcap"]
+sys.exit(main())
+"""
+
+
+def test_ctrl_c_while_the_command_loads_is_one_line_and_130(tmp_path):
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-c", INTERRUPTED_IMPORT], capture_output=True, text=True, cwd=tmp_path,
+                       timeout=60)
+    assert (r.returncode, r.stderr) == (130, "hil: interrupted\n")
