@@ -10,6 +10,28 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
 
+def pytest_addoption(parser):
+    parser.addoption("--hog", action="store_true",
+                     help="run the suite next to a process that keeps one core busy (a loaded machine)")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def core_hog(request):
+    """With ``--hog``: one busy process for the whole session, started here and ended by its
+    own process id, so the suite shows it passes on a loaded machine (it must never fail for load)."""
+    if not request.config.getoption("--hog"):
+        yield None
+        return
+    import subprocess
+    import sys
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        yield hog.pid
+    finally:
+        hog.kill()
+        hog.wait()
+
+
 @pytest.fixture
 def links():
     """Two links with off-axis centres of mass, as in configs/two_link_sim.toml (first link tilted)."""
