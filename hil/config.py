@@ -26,9 +26,10 @@ from firmware_bridge.protocols import PROTOCOLS, MotorDriver
 from firmware_bridge.protocols.force_sensor import ForceSensor
 from firmware_bridge.serial_board import HspJoint, serial_load
 from hil.controllers import CONTROLLERS, Controller, ControllerContext
+from hil.plugins import load_plugin, registered
 from hil.table import ConfigError, Table
 from hil.trajectories import TRAJECTORIES, Trajectory
-from sim_plant.dynamics import MODELS, Link
+from sim_plant.dynamics import MODELS, ArmModel, Link
 from sim_plant.dynamics.urdf import UrdfArm
 from sim_plant.environment import Wall
 from sim_plant.faults import CORRUPT_MODES, FAULT_KINDS, Fault
@@ -282,6 +283,7 @@ def parse_config(raw: dict, source: Path) -> Config:
         _check_bus_budget(root, bus, loop, [j for _, j in on_bus], [s for _, s in sensors_on_bus])
     plant = _plant(root.table("plant", required=True), n, names, source)
     if plant.simulated:
+        _check_sim_twins(joint_tables, joints)
         _check_start_state(root, plant, joints)
     if plant.urdf is not None:
         joints = _with_urdf_limits(plant, joints, joint_tables)
@@ -298,7 +300,7 @@ def parse_config(raw: dict, source: Path) -> Config:
         raise root.error("loop.clock", "a plant process runs in real time: use clock = \"realtime\"")
 
     ct = root.table("controller", required=True)
-    kind = ct.string("kind", choices=CONTROLLERS)
+    kind = registered(ct, "kind", CONTROLLERS, "hil.controllers", Controller)
     torque_limits = np.array([j.torque_limit_nm for j in joints])
     ctx = ControllerContext(n, loop.period_s, torque_limits, plant.build_model(),
                             force_sensors=sum(s.kind == "force" for s in sensors),
@@ -307,7 +309,7 @@ def parse_config(raw: dict, source: Path) -> Config:
     params = CONTROLLERS[kind].parse(ct, ctx)
     ct.done()
     tt = root.table("trajectory", required=True)
-    tkind = tt.string("kind", choices=TRAJECTORIES)
+    tkind = registered(tt, "kind", TRAJECTORIES, "hil.trajectories", Trajectory)
     space = TRAJECTORIES[tkind].space
     if space != CONTROLLERS[kind].space:
         raise tt.error("kind", f"{tkind!r} is a {space}-space trajectory but controller {kind!r} "
@@ -333,6 +335,25 @@ def parse_config(raw: dict, source: Path) -> Config:
     root.done()
     return Config(source, loop, plant, buses, joints, sensors, kind, params, ctx, trajectory, safety, log,
                   root.resolved, faults)
+
+
+def _check_sim_twins(tables: list[Table], joints: list[JointConfig]) -> None:
+    """A simulated plant needs a simulated driver for every joint's protocol (a plugin's
+    protocol brings its own in 'hil.sim_drivers', under the same name)."""
+    from sim_plant.drivers import SIM_DRIVERS, SimDriver  # only a simulated run loads the simulator
+
+    for t, j in zip(tables, joints):
+        if j.protocol in SIM_DRIVERS:
+            continue
+        try:
+            twin = load_plugin("hil.sim_drivers", j.protocol, SimDriver)
+        except ValueError as e:
+            raise t.error("protocol", str(e)) from None
+        if twin is None:
+            raise t.error("protocol", f"{j.protocol!r} has no simulated driver (a plugin registers one as a "
+                                      f"'hil.sim_drivers' entry point of that name); on the real drivers, set "
+                                      f"plant.simulated = false")
+        SIM_DRIVERS[j.protocol] = twin
 
 
 def _check_start_state(root: Table, plant: PlantConfig, joints: list[JointConfig]) -> None:
@@ -365,7 +386,7 @@ def _loop(t: Table) -> LoopConfig:
 
 
 def _plant(t: Table, n: int, joint_names: list[str], source: Path) -> PlantConfig:
-    model = t.string("model", choices=[*MODELS, "urdf"])
+    model = registered(t, "model", MODELS, "hil.models", ArmModel, extra=("urdf",))
     simulated = t.boolean("simulated", True)
     process = t.boolean("process", False)
     if process and not simulated:
@@ -509,7 +530,7 @@ def _joint(t: Table, buses: list[BusConfig], before: list[JointConfig]) -> Joint
         if can_id > cls.can_id_range[1]:
             raise t.error("bus", f"board {bus!r} has at most {cls.can_id_range[1] + 1} joints")
     else:
-        protocol = t.string("protocol", "mit", choices=PROTOCOLS)
+        protocol = registered(t, "protocol", PROTOCOLS, "hil.protocols", MotorDriver, "mit")
         cls = PROTOCOLS[protocol]
         can_id = t.integer("can_id", min=0, max=0x7FF)
         lo, hi = cls.can_id_range
