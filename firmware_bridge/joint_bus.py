@@ -62,8 +62,16 @@ class JointBus(JointLink):
         if len(self._events) < 100:
             self._events.append(("bus_error", f"bus {self.name}: {message}"))
 
-    def enable(self) -> None:
-        self._check(self._send([m for d in self.drivers for m in d.enable()]))
+    def enable(self, joints: Sequence[int] | None = None) -> None:
+        """Resending is safe on every protocol here: MIT's and Damiao's enter-motor-mode frame
+        is idempotent (an enabled driver stays enabled, its command reset to zero torque, and
+        answers again). ODrive's sequence clears errors (as the first one did), re-selects
+        torque control, sets the input torque to 0 and requests CLOSED_LOOP_CONTROL again
+        (on the open 0.5 firmware an axis already there leaves and re-enters closed loop with
+        its setpoints reset); it commands no torque. An ODrive's answers are its cyclic
+        messages, not replies, so a resend cannot bring one back: it is merely harmless."""
+        chosen = self.drivers if joints is None else [self.drivers[k] for k in joints]
+        self._check(self._send([m for d in chosen for m in d.enable()]))
 
     def disable(self) -> None:
         self._check(self._send([m for d in self.drivers for m in d.disable()]))

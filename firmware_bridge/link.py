@@ -31,8 +31,10 @@ class JointLink(ABC):
         handshake); ``wait(seconds)`` passes time (the clock's). Raises on failure."""
 
     @abstractmethod
-    def enable(self) -> None:
-        """Send what puts every driver in torque mode (returns at once; answers come in :meth:`poll`)."""
+    def enable(self, joints: Sequence[int] | None = None) -> None:
+        """Send what puts the drivers of ``joints`` (default: all) in torque mode (returns at
+        once; answers come in :meth:`poll`). It may be sent again to a driver whose answer
+        was lost: it must command no torque and be harmless to a driver already enabled."""
 
     @abstractmethod
     def disable(self) -> None:

@@ -132,9 +132,15 @@ class SerialBoardLink(JointLink):
     def _mask(self) -> int:
         return (1 << self.n_joints) - 1
 
-    def enable(self) -> None:
+    def enable(self, joints: Sequence[int] | None = None) -> None:
+        """ENABLE again is safe before the loop's first COMMAND (PROTOCOL.md, hsp.c): it marks the
+        joints of its mask enabled (enabled ones stay so), clears their fault codes and restarts
+        the watchdog; it carries no torque, and the output is still the 0 HELLO's disable left.
+        :meth:`hil.arm.ArmIO.enable` resends it only to joints that have not answered, so no
+        fault a joint reported is cleared unseen."""
         self._enabled = True
-        self._check(self._send(Enable(self._mask)))
+        mask = self._mask if joints is None else sum(1 << k for k in joints)
+        self._check(self._send(Enable(mask)))
 
     def disable(self) -> None:
         self._enabled = False

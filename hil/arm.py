@@ -64,8 +64,13 @@ class ArmIO:
                     self.force[3 * s:3 * s + 3] = reading.force_n
                 s += 1
 
-    def enable(self, clock: Clock, timeout_s: float = 0.5) -> None:
-        """Put every driver in torque mode and wait until each has answered.
+    def enable(self, clock: Clock, timeout_s: float = 0.5, retry_s: float = 0.01) -> None:
+        """Put every driver in torque mode and wait until each has answered, sending the
+        enable again every ``retry_s`` to the joints that have not: one lost reply (or
+        frame) must not refuse a start, and resending is harmless (:meth:`JointLink.enable`).
+        ``retry_s`` is well past a CAN driver's answer (< 1 ms) and an HSP board's round
+        trip (about 4 ms for two joints at 115200 baud), so a retry rarely crosses an
+        answer on its way.
 
         Raises :class:`DriverTimeout` naming the silent or faulted joints; then
         no torque has been commanded.
@@ -73,19 +78,26 @@ class ArmIO:
         for link in self.links:
             link.enable()
             link.request_sensors()
-        waited = 0.0
+        poll_s = 0.002
+        retry_every = max(1, round(retry_s / poll_s))  # polls between retries
+        waited, polls = 0.0, 0
         while True:
-            clock.settle(0.002)
+            clock.settle(poll_s)
             self._poll()
             if self.answered.all():
                 if self.joint_faults:
                     raise DriverTimeout(f"refusing to start: {'; '.join(self.joint_faults.values())}")
                 self.age[:] = -1  # the enable replies are tick 0's feedback: age 0 at the first read
                 return
-            waited += 0.002
+            waited += poll_s
+            polls += 1
             if waited >= timeout_s:
                 silent = [n for n, ok in zip(self.names, self.answered) if not ok]
                 raise DriverTimeout(f"no answer within {timeout_s:g} s from joint(s) {', '.join(silent)}")
+            if polls % retry_every == 0:
+                for link, pairs in zip(self.links, self._pairs):
+                    if silent := [k for i, k in pairs if not self.answered[i]]:
+                        link.enable(silent)
 
     def read(self) -> JointState:
         self._poll()

@@ -304,7 +304,8 @@ def parse_config(raw: dict, source: Path) -> Config:
     torque_limits = np.array([j.torque_limit_nm for j in joints])
     ctx = ControllerContext(n, loop.period_s, torque_limits, plant.build_model(),
                             force_sensors=sum(s.kind == "force" for s in sensors),
-                            payload_kg=plant.payload.mass if plant.payload is not None else 0.0)
+                            payload_kg=plant.payload.mass if plant.payload is not None else 0.0,
+                            feedback_period_ticks=_feedback_period_ticks(loop, buses, joints))
     _check_soft_dampers(joints, joint_tables, ctx.model, loop.period_s, plant)
     params = CONTROLLERS[kind].parse(ct, ctx)
     ct.done()
@@ -335,6 +336,14 @@ def parse_config(raw: dict, source: Path) -> Config:
     root.done()
     return Config(source, loop, plant, buses, joints, sensors, kind, params, ctx, trajectory, safety, log,
                   root.resolved, faults)
+
+
+def _feedback_period_ticks(loop: LoopConfig, buses: list[BusConfig], joints: list[JointConfig]) -> np.ndarray:
+    """Ticks between fresh readings, per joint (an HSP board answers every command)."""
+    rate = loop.rate_hz
+    serial = {b.name for b in buses if b.interface == SERIAL_BOARD}
+    return np.array([1 if j.bus in serial else max(1, math.ceil(j.driver().feedback_period_s(rate) * rate - 1e-9))
+                     for j in joints])
 
 
 def _check_sim_twins(tables: list[Table], joints: list[JointConfig]) -> None:

@@ -321,7 +321,7 @@ def safety_layer(cfg: Config) -> SafetyLayer:
         column("soft_max_rad"), column("velocity_max_rad_s"), sc.brake_damping_nm_s_rad,
         max(1, math.ceil(sc.stale_feedback_s * cfg.loop.rate_hz)), cfg.loop.period_s, sc.soft_start_s,
         sc.torque_rate_limit_nm_s, sc.encoder_jump_rad, sc.frozen_feedback_ticks, sc.overrun_limit,
-        sc.overrun_grace_s, sc.encoder_jump_gap_s, _feedback_period_ticks(cfg),
+        sc.overrun_grace_s, sc.encoder_jump_gap_s, cfg.controller_context.feedback_period_ticks,
         column("soft_k_position"), column("soft_k_velocity"), *_encodable(cfg)))
 
 
@@ -330,14 +330,6 @@ def _encodable(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     serial = {b.name for b in cfg.buses if b.interface == SERIAL_BOARD}
     ranges = [(math.inf, math.inf) if j.bus in serial else j.driver().encodable() for j in cfg.joints]
     return np.array([p for p, _ in ranges], dtype=float), np.array([v for _, v in ranges], dtype=float)
-
-
-def _feedback_period_ticks(cfg: Config) -> np.ndarray:
-    """Ticks between fresh readings, per joint (an HSP board answers every command)."""
-    rate = cfg.loop.rate_hz
-    serial = {b.name for b in cfg.buses if b.interface == SERIAL_BOARD}
-    return np.array([1 if j.bus in serial else max(1, math.ceil(j.driver().feedback_period_s(rate) * rate - 1e-9))
-                     for j in cfg.joints])
 
 
 def _true_parameters(cfg: Config) -> dict[str, str]:

@@ -216,7 +216,7 @@ def test_a_silent_driver_stops_the_run(tmp_path, monkeypatch):
 def test_leaving_the_hard_position_limits_stops_the_run(tmp_path):
     from hil.safety import SafetyStop
     cfg = load_config(CONFIGS / "two_link_pd.toml", ["joints.1.position_max_rad=0.3"])  # elbow swings to 0.8
-    with pytest.raises(SafetyStop, match=r"joint elbow at 0\.30\d+ rad, outside its hard limits \[-inf, 0\.3\] rad"):
+    with pytest.raises(SafetyStop, match=r"joint elbow at 0\.30\d+ rad, outside its hard limits \[-12\.5, 0\.3\] rad"):
         run(cfg, tmp_path / "lim.mcap")
     q = read_log(tmp_path / "lim.mcap").topics["/joint_state"]["position_rad"]
     assert np.all(q[:, 1] <= 0.3)  # every tick logged was inside; the stop came at the first outside
@@ -249,8 +249,10 @@ def test_soft_start_and_torque_rate_limit(tmp_path):
     ramp = np.minimum(t / 0.5, 1.0)[:, None] * np.array([12.0, 6.0])
     assert np.all(np.abs(soft["torque_nm"]) <= ramp + 1e-12)
     assert np.any(np.isclose(np.abs(soft["torque_nm"][100:500]), ramp[100:500]))  # the ramp is what binds
-    rate = read_log(_run(tmp_path, "rate", over + ["safety.torque_rate_limit_nm_s=20"]).log_path).topics["/command"]
+    # 1000 N·m/s: a slower limit (20 N·m/s) lags this lightly damped PD into a limit cycle
+    # that spins the elbow past the 45 rad/s its MIT replies carry, which stops the run
+    rate = read_log(_run(tmp_path, "rate", over + ["safety.torque_rate_limit_nm_s=1000"]).log_path).topics["/command"]
     steps = np.diff(np.vstack([np.zeros(2), rate["torque_nm"]]), axis=0)
-    assert np.max(np.abs(steps)) <= 20 * 1e-3 + 1e-12
-    assert np.isclose(np.max(np.abs(steps)), 0.02)  # and it did bind
+    assert np.max(np.abs(steps)) <= 1000 * 1e-3 + 1e-12
+    assert np.isclose(np.max(np.abs(steps)), 1.0)  # and it did bind
     assert rate["clamped"][:10].all()

@@ -1,7 +1,9 @@
 """The controllers' and trajectories' leaner per-tick arithmetic (issue 12: x.dot(y) for x @ y,
 products of constants taken once, M_hat by one gather) gives bit for bit what the code before
 it gave: each law below is that code, run side by side with the controller's own update on
-random feedback and references (signed zeros and q = q_d included), tick after tick."""
+random feedback and references (signed zeros and q = q_d included), tick after tick. The laws
+carry the hold on stale feedback (issue 13: no update from a reading that is old) written
+plainly, and some ticks' feedback is stale."""
 import copy
 
 import numpy as np
@@ -33,8 +35,10 @@ def ref_slotine_li(c, state, ref):
     tau = Y @ a_hat - p.K_D * S
     a_tilde = a_hat - c.a
     V = 0.5 * S @ c.model.inertia_matrix(q) @ S + 0.5 * a_tilde @ (c.P_inv * a_tilde)
-    ref_adaptation_step(c.adaptation, Y.T @ S)
-    return tau, {"S": S, "a_hat": a_hat, "V": float(V)}
+    stale = bool(np.any(state.age_ticks > 0))
+    if not stale:
+        ref_adaptation_step(c.adaptation, Y.T @ S)
+    return tau, {"S": S, "a_hat": a_hat, "V": float(V), "frozen": float(stale)}
 
 
 def ref_pd(c, state, ref):
@@ -51,9 +55,11 @@ def ref_pid(c, state, ref):
     candidate = np.clip(c.integral + e * c.dt, -c.integral_bound, c.integral_bound)
     tau = p.K_P * e + p.K_I * candidate + p.K_D * e_dot
     winding = (np.abs(tau) > c.limit) & (np.sign(e) == np.sign(tau))
-    c.integral = np.where(winding, c.integral, candidate)
+    stale = state.age_ticks > 0
+    c.integral = np.where(winding | stale, c.integral, candidate)
     tau_i = p.K_I * c.integral
-    return p.K_P * e + tau_i + p.K_D * e_dot, {"integral_rad_s": c.integral, "tau_i": tau_i}
+    return p.K_P * e + tau_i + p.K_D * e_dot, {"integral_rad_s": c.integral, "tau_i": tau_i,
+                                               "frozen": stale.astype(float)}
 
 
 def ref_M_hat(c):
@@ -76,16 +82,18 @@ def ref_mrac(c, state, ref):
     if c.x_m is None:
         c.x_m, c.v_m = x_p.copy(), x_v.copy()
         c.z = c.bumpless_integral(x_p, x_v)
-    c.z = c.z + dt * (ref.q_d - x_p)
+    stale = state.age_ticks > 0
+    c.z = np.where(stale, c.z, c.z + dt * (ref.q_d - x_p))
     u = c.outer_loop(state, ref)
     e, e_dot = x_p - c.x_m, x_v - c.v_m
     y = p.C_p * e + p.C_v * e_dot
     Phi = ref_Phi(c, x_p, x_v)
     tau = ref_M_hat(c) @ u + Phi @ c.n_hat - p.F_p * e - p.F_v * e_dot
-    out = {"x_m": c.x_m, "e": e, "y": y, "u": u, "m_hat": c.m_hat, "n_hat": c.n_hat}
-    yu = np.outer(y, u)
-    c.m_hat = c.m_hat - dt * p.k_M * (yu + yu.T - np.diag(np.diag(yu)))[c.iu]
-    c.n_hat = c.n_hat - dt * p.k_N * (Phi.T @ y)
+    out = {"x_m": c.x_m, "e": e, "y": y, "u": u, "m_hat": c.m_hat, "n_hat": c.n_hat, "frozen": stale.astype(float)}
+    if not stale.any():
+        yu = np.outer(y, u)
+        c.m_hat = c.m_hat - dt * p.k_M * (yu + yu.T - np.diag(np.diag(yu)))[c.iu]
+        c.n_hat = c.n_hat - dt * p.k_N * (Phi.T @ y)
     c.x_m = c.x_m + dt * c.v_m + 0.5 * dt * dt * u
     c.v_m = c.v_m + dt * u
     return tau, out
@@ -121,11 +129,13 @@ def test_controllers_match_their_laws_as_written_before(config, extra):
     theirs = copy.deepcopy(mine)
     law = LAWS[cfg.controller_kind]
     rng = np.random.default_rng(12)
+    ages = np.random.default_rng(13)  # its own stream: the feedback drawn is what it was before
     n = len(cfg.joints)
     for k in range(300):
         q_d = _draw(rng, n)
         ref = Reference(q_d, _draw(rng, n), _draw(rng, n))
-        state = JointState(_draw(rng, n, q_d), _draw(rng, n, ref.qd_d), np.zeros(n), np.zeros(n, dtype=np.int64))
+        age = ages.integers(0, 3, n) if ages.random() < 0.3 else np.zeros(n, dtype=np.int64)
+        state = JointState(_draw(rng, n, q_d), _draw(rng, n, ref.qd_d), np.zeros(n), age)
         if k == 150:
             for c in (mine, theirs):
                 c.notify("payload_attach")

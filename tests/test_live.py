@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYOUT = ROOT / "configs" / "foxglove" / "hil_layout.json"
 TOPICS = {TICK_TOPIC, "/events"}
 JOINTS = ["shoulder", "elbow"]
-INTERNALS = CONTROLLERS["slotine_li"].internals  # ("S", "a_hat", "V")
+INTERNALS = CONTROLLERS["slotine_li"].internals  # ("S", "a_hat", "V", "frozen")
 SUBPROTOCOL = "foxglove.sdk.v1"
 
 
@@ -126,7 +126,7 @@ def one_tick(k: int, n: int = 2):
     state = JointState(q=q, qd=np.full(n, 0.5), tau_meas=np.zeros(n), age_ticks=np.zeros(n))
     ref = Reference(q_d=q + 0.01, qd_d=np.zeros(n), qdd_d=np.zeros(n))
     cmd = SafeCommand(tau_nm=np.full(n, 0.25), clamped=np.zeros(n, dtype=bool), non_finite=False)
-    internals = {"S": np.zeros(n), "a_hat": np.zeros(5), "V": 0.5 * k}
+    internals = {"S": np.zeros(n), "a_hat": np.zeros(5), "V": 0.5 * k, "frozen": 0.0}
     timing = {"scheduled_s": k * 1e-3, "start_s": k * 1e-3, "lateness_us": 3.0, "read_us": 10.0, "control_us": 20.0,
               "write_us": 5.0, "compute_us": 35.0, "log_us": 2.0, "overrun": False}
     return (k * 1e-3, k, state, ref, np.full(n, 0.3), cmd, internals, timing)
@@ -245,7 +245,8 @@ def test_each_controller_internal_has_one_concrete_json_type():
     number, a vector an array of numbers, as the first tick shows them."""
     controller = schemas()[TICK_TOPIC]["properties"]["controller"]["properties"]
     assert controller == {"S": {"type": "array", "items": {"type": "number"}},
-                          "a_hat": {"type": "array", "items": {"type": "number"}}, "V": {"type": "number"}}
+                          "a_hat": {"type": "array", "items": {"type": "number"}}, "V": {"type": "number"},
+                          "frozen": {"type": "number"}}
 
 
 # -- the server ------------------------------------------------------------------

@@ -11,6 +11,8 @@ Both off by default, so the laws are exactly the paper's:
   to zero and a becomes constant again"), so for ``restart_s`` after a
   payload_attach / payload_release event the adaptation gain is multiplied by
   ``restart_gain``; V is not monotonic across that window (P changes in it).
+  The window counts :meth:`Adaptation.step` calls: ticks on which a law holds
+  a_hat (stale feedback, a singularity hold) do not use up the boosted learning.
 """
 from __future__ import annotations
 
@@ -63,7 +65,8 @@ class Adaptation:
             self.boost_ticks = int(round(self.robust.restart_s / self.dt))
 
     def step(self, YtS: np.ndarray) -> None:
-        """Advance a_hat by one tick given Y^T S (joint space) or its task-space equivalent."""
+        """Advance a_hat by one tick given Y^T S (joint space) or its task-space equivalent.
+        A tick that must not adapt (stale feedback) does not call it: a_hat then stays, to the bit."""
         if self.boost_ticks > 0:
             minus_P = -(self.P * self.robust.restart_gain)
         else:  # -(P * 1.0) is -P, to the bit: negated once while P stays the same array

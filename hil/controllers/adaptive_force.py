@@ -21,6 +21,12 @@ projected onto [0, ``m_hat_max``] (a mass is never negative); projection onto a
 set holding the true m only shrinks m_hat - m, so V' <= -K_D S^2 still holds. The joint torques are tau = J^T (f n + F_t t)
 + g(q), with a PD holding the tip's tangential position where it started and
 the configured arm model's gravity. V uses m = n^T M_x n, M_x = J^-T H J^-1.
+
+Stale feedback: eq. 40's y S needs f_e' = k_e n^T J(q) q', which mixes every
+joint, so on a tick where any joint's reading is stale m_hat is held (m_hat' = 0)
+and ``frozen`` = 1.0 is logged; f (eq. 36) is still computed from the last known
+state. The force reading carries no age in :class:`hil.signals.JointState`, so a
+missing sensor reply cannot freeze it: the sensor's last reading is used as is.
 """
 from __future__ import annotations
 
@@ -28,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil.controllers.base import Controller, ControllerContext
+from hil.controllers.base import Controller, ControllerContext, StaleFeedback
 from hil.signals import ControlOutput, JointState, Reference
 from hil.table import Table
 
@@ -58,8 +64,10 @@ class ForceLaw:
                               t.number("stiffness_n_m", **pos), t.number("contact_n", 0.05, min=0.0),
                               t.number("m_hat_max", 20.0, **pos))
 
-    def update(self, f_e: float, f_e_dot: float, f_d: float, f_d_dot: float, f_d_ddot: float, m: float):
-        """(f [N], S, m_hat used, V) for this tick; m is the true mass, for V only."""
+    def update(self, f_e: float, f_e_dot: float, f_d: float, f_d_dot: float, f_d_ddot: float, m: float,
+               frozen: bool = False):
+        """(f [N], S, m_hat used, V) for this tick; m is the true mass, for V only. ``frozen``
+        (stale feedback): m_hat is not updated this tick."""
         p = self.p
         f_tilde, f_tilde_dot = f_e - f_d, f_e_dot - f_d_dot
         S = f_tilde_dot + p.lam * f_tilde  # eq. 33
@@ -67,7 +75,7 @@ class ForceLaw:
         m_hat = self.m_hat
         f = f_e + y * m_hat - p.K_D * S  # eq. 36
         V = 0.5 * m / p.k_e * S * S + 0.5 * (m_hat - m) ** 2 / p.P  # eq. 38
-        if f_e > p.contact_n:
+        if f_e > p.contact_n and not frozen:
             self.m_hat = min(max(m_hat - self.dt * p.P * y * S, 0.0), p.m_hat_max)  # eq. 40, projected
         return f, S, m_hat, V
 
@@ -102,7 +110,7 @@ def normal_mass(model, q: np.ndarray, J: np.ndarray, n: np.ndarray) -> float:
 
 
 class AdaptiveForce(Controller):
-    internals = ("f_n", "S", "m_hat", "V", "x_m")
+    internals = ("f_n", "S", "m_hat", "V", "x_m", "frozen")
     space = "force"
 
     @classmethod
@@ -113,6 +121,7 @@ class AdaptiveForce(Controller):
 
     def __init__(self, params: AdaptiveForceParams, ctx: ControllerContext):
         self.p = params
+        self.stale = StaleFeedback(ctx.feedback_period_ticks)
         self.law = ForceLaw(params.law, ctx.dt_s)
         self.model = ctx.model
         self.n = params.normal
@@ -127,8 +136,10 @@ class AdaptiveForce(Controller):
             self.x_hold = x.copy()
         f_e = float(state.force_n[:2] @ n)
         f_e_dot = self.p.law.k_e * float(x_dot @ n)
+        frozen = self.stale.any(state)
         f, S, m_hat, V = self.law.update(f_e, f_e_dot, ref.q_d[0], ref.qd_d[0], ref.qdd_d[0],
-                                         normal_mass(model, q, J, n))
+                                         normal_mass(model, q, J, n), frozen)
         F_t = -self.p.K_t * float((x - self.x_hold) @ t) - self.p.B_t * float(x_dot @ t)
         tau = J.T @ (f * n + F_t * t) + model.gravity_torque(q)
-        return ControlOutput(tau, {"f_n": np.array([f_e]), "S": S, "m_hat": m_hat, "V": V, "x_m": x})
+        return ControlOutput(tau, {"f_n": np.array([f_e]), "S": S, "m_hat": m_hat, "V": V, "x_m": x,
+                                   "frozen": float(frozen)})

@@ -16,6 +16,10 @@ tau = tau_t + tau_n. The tangential law compensates the arm's full dynamics with
 the normal velocity as its reference, so the force loop sees the 1-D surface
 model the force law assumes. Near a singular configuration it holds as the
 operational-space law does (no force is then commanded).
+
+Stale feedback: both updates (a_hat' = -P Y^T J^-1 S and m_hat' = -P y S) couple
+every joint, so on a tick where any joint's reading is stale both are held and
+``frozen`` = 1.0 is logged; the torque is still computed from the last known state.
 """
 from __future__ import annotations
 
@@ -25,7 +29,7 @@ import numpy as np
 
 from hil.controllers.adaptive_force import ForceLaw, ForceLawParams, needs_planar_force_sensor, normal_mass, \
     unit_normal
-from hil.controllers.base import ControllerContext
+from hil.controllers.base import ControllerContext, StaleFeedback
 from hil.controllers.operational_space import OperationalSpace, OperationalSpaceParams
 from hil.signals import ControlOutput, JointState, Reference
 from hil.table import Table
@@ -40,7 +44,7 @@ class AdaptiveHybridParams:
 
 
 class AdaptiveHybrid(OperationalSpace):
-    internals = ("tracked", "x_m", "S", "a_hat", "m_hat", "V_motion", "V_force", "det_J", "holding")
+    internals = ("tracked", "x_m", "S", "a_hat", "m_hat", "V_motion", "V_force", "det_J", "holding", "frozen")
     space = "hybrid"
 
     @classmethod
@@ -73,12 +77,13 @@ class AdaptiveHybrid(OperationalSpace):
         events = self._singularity_guard(q, det_J, s_tilde)
         f_e = float(state.force_n[:2] @ n)
         V_force = 0.0
+        frozen = self.stale.any(state)
         if self.holding:
             tau, S_x, S_q, a_hat = self._hold(q, qd, J)
         else:
-            tau, S_q, a_hat = self._track(q, qd, J, S_x, x_r_dot, x_r_ddot)
+            tau, S_q, a_hat = self._track(q, qd, J, S_x, x_r_dot, x_r_ddot, frozen)
             f, _, _, V_force = self.force_law.update(f_e, self.hp.force.k_e * float(x_dot @ n), ref.q_d[1],
-                                                     ref.qd_d[1], ref.qdd_d[1], normal_mass(model, q, J, n))
+                                                     ref.qd_d[1], ref.qdd_d[1], normal_mass(model, q, J, n), frozen)
             tau = tau + J.T @ (f * n)
         a_tilde = a_hat - self.a
         V_motion = 0.5 * S_q @ model.inertia_matrix(q) @ S_q + 0.5 * a_tilde @ (self.P_inv * a_tilde)
@@ -86,4 +91,4 @@ class AdaptiveHybrid(OperationalSpace):
         return ControlOutput(tau, {"tracked": np.array([s, f_e]), "x_m": x, "S": S_x, "a_hat": a_hat,
                                    "m_hat": self.force_law.m_hat, "V_motion": float(V_motion),
                                    "V_force": float(V_force), "det_J": det_J,
-                                   "holding": float(self.holding)}, events)
+                                   "holding": float(self.holding), "frozen": float(frozen)}, events)

@@ -2,6 +2,12 @@
 
 A controller does no I/O and reads no clock; it may keep internal state
 (integrators, parameter estimates) advanced by exactly ``ctx.dt_s`` per call.
+
+Stale feedback (joint i's reply is missing and the arm hands on its last reading:
+:class:`StaleFeedback`) is not a measurement: the laws compute the
+torque from it, but hold their estimates and integrators on such ticks, so
+nothing is learnt from an error nobody measured. Whether staleness stops the
+run is the safety layer's decision, not the controller's.
 """
 from __future__ import annotations
 
@@ -23,6 +29,27 @@ class ControllerContext:
     model: Any = None  # the nominal arm model (sim_plant.dynamics.ArmModel)
     force_sensors: int = 0  # force sensors configured; JointState.force_n holds 3 values per sensor
     payload_kg: float = 0.0  # the payload the config attaches at the tip ([plant.payload] mass; 0: none)
+    feedback_period_ticks: np.ndarray | None = None  # per joint, ticks between fresh readings (None: every tick)
+
+
+class StaleFeedback:
+    """Which joints' readings are missing this tick: a reading is stale once it is as old as
+    its joint's feedback period (``age_ticks >= period``). A driver that answers each command
+    (period 1) is stale at age 1; an ODrive's cyclic 2 ms feedback at 1 kHz is one tick old
+    every other tick, and that is its newest reading, not a lost one."""
+
+    def __init__(self, period_ticks: np.ndarray | None):
+        self.after = None if period_ticks is None or np.all(np.asarray(period_ticks) <= 1) else \
+            np.asarray(period_ticks)
+
+    def any(self, state: JointState) -> bool:
+        if self.after is None:  # count_nonzero: ages are never negative, and it allocates nothing
+            return np.count_nonzero(state.age_ticks) > 0
+        return bool(np.any(state.age_ticks >= self.after))
+
+    def joints(self, state: JointState) -> np.ndarray:
+        """Per joint, True where the reading is stale."""
+        return state.age_ticks > 0 if self.after is None else state.age_ticks >= self.after
 
 
 class Controller(ABC):

@@ -45,6 +45,22 @@ three), without and with ``payload_kg`` at the tip (default: the config's
 [plant.payload] mass), and gains that break it are refused. For one joint it reads
 C_v F_v > C_p M; for more, uniform C_p / C_v with F_v > (C_p / C_v) M for every
 M is sufficient.
+
+Stale feedback (a joint's reading is missing: :class:`StaleFeedback`), per the state each
+update reads:
+
+* the integral int(r_i - x_p,i) dt of eq. 46 reads joint i alone, so it is held
+  per joint: a stale joint's integral stays, the others integrate on;
+* the adaptation (eq. 55-57) couples joints for more than one: m_hat_ij' reads
+  y_i, y_j, u_i, u_j and n_hat' = -k_N Phi(x_p, x_v)^T y reads every joint
+  through Phi, so on a tick where any joint is stale m_hat and n_hat are both
+  held (the one gradient step of w's two parts, taken or skipped together);
+* the reference model x_m'' = u keeps running: it is not an estimate but the
+  ideal plant driven by the u that was commanded, and the arm did move under it.
+
+``frozen`` logs per joint 1.0 where that joint was stale (its integral held; m_hat
+and n_hat held whenever any entry is 1.0), 0.0 elsewhere. The torque is still
+computed from the last known state.
 """
 from __future__ import annotations
 
@@ -52,7 +68,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil.controllers.base import Controller, ControllerContext
+from hil.controllers.base import Controller, ControllerContext, StaleFeedback
 from hil.signals import ControlOutput, JointState, Reference
 from hil.table import Table
 
@@ -124,7 +140,7 @@ def _start(t: Table, key: str, names: list[str], from_model) -> np.ndarray:
 
 
 class MRAC(Controller):
-    internals = ("x_m", "e", "y", "u", "m_hat", "n_hat")
+    internals = ("x_m", "e", "y", "u", "m_hat", "n_hat", "frozen")
 
     @classmethod
     def parse(cls, t: Table, ctx: ControllerContext) -> MRACParams:
@@ -175,6 +191,7 @@ class MRAC(Controller):
 
     def __init__(self, params: MRACParams, ctx: ControllerContext):
         self.p = params
+        self.stale = StaleFeedback(ctx.feedback_period_ticks)
         self.dt = ctx.dt_s
         self.n = ctx.n
         self.model = ctx.model
@@ -188,6 +205,8 @@ class MRAC(Controller):
         self._diag_k = np.flatnonzero(self.iu[0] == self.iu[1])
         self._cols = np.asarray(self.cols, dtype=np.intp)
         self._zero = np.zeros(ctx.n)
+        self._none_frozen = np.zeros(ctx.n)  # ``frozen`` of every fresh tick: one array, never written
+        self._none_frozen.flags.writeable = False
         self.m_hat = params.m_hat0.copy()
         self.n_hat = params.n_hat0.copy()
         self.z = np.zeros(ctx.n)  # int (r - x_p) dt, including this tick
@@ -211,21 +230,29 @@ class MRAC(Controller):
         if self.x_m is None:
             self.x_m, self.v_m = x_p.copy(), x_v.copy()
             self.z = self.bumpless_integral(x_p, x_v)
-        self.z = self.z + dt * (ref.q_d - x_p)
+        stale = self.stale.any(state)
+        frozen = self._none_frozen
+        if stale:
+            held = self.stale.joints(state)
+            self.z = np.where(held, self.z, self.z + dt * (ref.q_d - x_p))
+            frozen = held * 1.0
+        else:
+            self.z = self.z + dt * (ref.q_d - x_p)
         u = self.outer_loop(state, ref)
         e, e_dot = x_p - self.x_m, x_v - self.v_m
         y = p.C_p * e + p.C_v * e_dot
         Phi = self.Phi(x_p, x_v)
         # x.dot(y) is x @ y (the same BLAS call, the same bits) without the matmul ufunc's dispatch
         tau = self.M_hat().dot(u) + Phi.dot(self.n_hat) - p.F_p * e - p.F_v * e_dot  # eq. 46
-        out = {"x_m": self.x_m, "e": e, "y": y, "u": u, "m_hat": self.m_hat, "n_hat": self.n_hat}
-        # adaptation (eq. 55-57), reference model x_m'' = u (exact for u held over dt), integrator
-        yu = np.multiply.outer(y, u)  # np.outer
-        # (yu + yu^T - diag(yu))[iu]: off the diagonal x - 0.0 is x, so only the diagonal's entries subtract
-        g = (yu + yu.T)[self.iu]
-        g[self._diag_k] -= yu.diagonal()
-        self.m_hat = self.m_hat - dt * p.k_M * g
-        self.n_hat = self.n_hat - dt * p.k_N * Phi.T.dot(y)
+        out = {"x_m": self.x_m, "e": e, "y": y, "u": u, "m_hat": self.m_hat, "n_hat": self.n_hat, "frozen": frozen}
+        # adaptation (eq. 55-57) on measured ticks only; reference model x_m'' = u (exact for u held over dt)
+        if not stale:
+            yu = np.multiply.outer(y, u)  # np.outer
+            # (yu + yu^T - diag(yu))[iu]: off the diagonal x - 0.0 is x, so only the diagonal's entries subtract
+            g = (yu + yu.T)[self.iu]
+            g[self._diag_k] -= yu.diagonal()
+            self.m_hat = self.m_hat - dt * p.k_M * g
+            self.n_hat = self.n_hat - dt * p.k_N * Phi.T.dot(y)
         self.x_m = self.x_m + dt * self.v_m + 0.5 * dt * dt * u
         self.v_m = self.v_m + dt * u
         return ControlOutput(tau, out)

@@ -39,6 +39,12 @@ joint PD about the configuration where the hold began; adaptation frozen). It re
 only when |det J| is back above twice that margin *and* the reference has come
 within ``resume_distance_m`` of the held tip, so an unreachable target is held
 off, not chased back into the singularity. No NaN or Inf leaves this module.
+
+Stale feedback: a_hat' = -P Y^T J^-1 S couples every joint (J, Y and S all
+depend on all of q and q'), so on a tick where any joint's reading is stale the
+whole step is skipped (a_hat stays to the bit) and ``frozen`` = 1.0 is logged;
+the torque is still computed from the last known state. ``frozen`` marks stale
+ticks only: the singularity hold, which adapts nothing either, shows as ``holding``.
 """
 from __future__ import annotations
 
@@ -47,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.controllers.adaptation import Adaptation, RobustAdaptation
-from hil.controllers.base import Controller, ControllerContext
+from hil.controllers.base import Controller, ControllerContext, StaleFeedback
 from hil.signals import ControlOutput, JointState, Reference
 from hil.table import Table
 
@@ -69,7 +75,7 @@ class OperationalSpaceParams:
 
 
 class OperationalSpace(Controller):
-    internals = ("x_m", "x_tilde_m", "S", "a_hat", "V", "det_J", "holding")
+    internals = ("x_m", "x_tilde_m", "S", "a_hat", "V", "det_J", "holding", "frozen")
     space = "task"
 
     @classmethod
@@ -115,6 +121,7 @@ class OperationalSpace(Controller):
 
     def __init__(self, params: OperationalSpaceParams, ctx: ControllerContext):
         self.p = params
+        self.stale = StaleFeedback(ctx.feedback_period_ticks)
         self.dt = ctx.dt_s
         self.model = ctx.model
         self.a = ctx.model.parameters()
@@ -153,14 +160,15 @@ class OperationalSpace(Controller):
         x = model.tip_position(q)
         S_x, x_r_dot, x_r_ddot, tracking_error = self.task_references(state, ref, x, J @ qd)
         events = self._singularity_guard(q, det_J, tracking_error)
+        frozen = self.stale.any(state)
         if self.holding:
             tau, S_x, S_q, a_hat = self._hold(q, qd, J)
         else:
-            tau, S_q, a_hat = self._track(q, qd, J, S_x, x_r_dot, x_r_ddot)
+            tau, S_q, a_hat = self._track(q, qd, J, S_x, x_r_dot, x_r_ddot, frozen)
         a_tilde = a_hat - self.a
         V = 0.5 * S_q @ model.inertia_matrix(q) @ S_q + 0.5 * a_tilde @ (self.P_inv * a_tilde)  # eq. 28
         return ControlOutput(tau, {"x_m": x, "x_tilde_m": x - ref.q_d, "S": S_x, "a_hat": a_hat, "V": float(V),
-                                   "det_J": det_J, "holding": float(self.holding)}, events)
+                                   "det_J": det_J, "holding": float(self.holding), "frozen": float(frozen)}, events)
 
     def task_references(self, state: JointState, ref: Reference, x: np.ndarray, x_dot: np.ndarray):
         """S, x_r', x_r'' and the tracking error (eq. 23-24)."""
@@ -169,8 +177,9 @@ class OperationalSpace(Controller):
         x_tilde_dot = x_dot - ref.qd_d
         return (x_tilde_dot + lam * x_tilde, ref.qd_d - lam * x_tilde, ref.qdd_d - lam * x_tilde_dot, x_tilde)
 
-    def _track(self, q, qd, J, S_x, x_r_dot, x_r_ddot):
-        """tau = J^T (y a_hat - K_D S) = Y a_hat - J^T K_D S; a_hat' = -P Y^T J^-1 S (eq. 26, 21, 30)."""
+    def _track(self, q, qd, J, S_x, x_r_dot, x_r_ddot, frozen: bool):
+        """tau = J^T (y a_hat - K_D S) = Y a_hat - J^T K_D S; a_hat' = -P Y^T J^-1 S (eq. 26, 21, 30),
+        or a_hat' = 0 when ``frozen`` (stale feedback)."""
         J_dot = self.model.jacobian_dot(q, qd)
         if self.redundant:
             q_r_dot, q_r_ddot, N = self._redundant_references(q, qd, J, J_dot, x_r_dot, x_r_ddot)
@@ -184,7 +193,8 @@ class OperationalSpace(Controller):
         Y = self.model.regressor(q, qd, q_r_dot, q_r_ddot)
         a_hat = self.adaptation.a_hat
         tau = Y @ a_hat - damping
-        self.adaptation.step(Y.T @ S_q)
+        if not frozen:
+            self.adaptation.step(Y.T @ S_q)
         return tau, S_q, a_hat
 
     def _redundant_references(self, q, qd, J, J_dot, x_r_dot, x_r_ddot):

@@ -7,6 +7,12 @@ The derivative acts on the measured velocity (no differentiated noise). The
 integrator holds whenever the unclamped output already exceeds the joint's
 torque limit and the error would push it further (conditional integration), and
 K_I int(e) is kept within ``i_limit_nm``; so saturation does not wind it up.
+
+Stale feedback: each joint's integral int(e_i) dt sees its own joint alone, so it
+is held per joint: on a tick where joint i's reading is stale (:class:`StaleFeedback`)
+int(e_i) stays as it is, the others integrate on. ``frozen`` logs that per joint
+(1.0 held for staleness, 0.0 otherwise); the torque is still computed from the
+last known state.
 """
 from __future__ import annotations
 
@@ -14,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil.controllers.base import Controller, ControllerContext
+from hil.controllers.base import Controller, ControllerContext, StaleFeedback
 from hil.signals import ControlOutput, JointState, Reference
 from hil.table import Table
 
@@ -28,7 +34,7 @@ class PIDParams:
 
 
 class PID(Controller):
-    internals = ("integral_rad_s", "tau_i")
+    internals = ("integral_rad_s", "tau_i", "frozen")
 
     @classmethod
     def parse(cls, t: Table, ctx: ControllerContext) -> PIDParams:
@@ -39,12 +45,15 @@ class PID(Controller):
 
     def __init__(self, params: PIDParams, ctx: ControllerContext):
         self.p = params
+        self.stale = StaleFeedback(ctx.feedback_period_ticks)
         self.dt = ctx.dt_s
         self.limit = ctx.torque_limit_nm
         self.integral = np.zeros(ctx.n)  # rad·s
         with np.errstate(divide="ignore"):
             self.integral_bound = np.where(params.K_I > 0, params.i_limit_nm / params.K_I, np.inf)
         self._minus_bound = -self.integral_bound
+        self._none_frozen = np.zeros(ctx.n)  # ``frozen`` of every fresh tick: one array, never written
+        self._none_frozen.flags.writeable = False
 
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
         p = self.p
@@ -54,9 +63,15 @@ class PID(Controller):
         candidate = (self.integral + e * self.dt).clip(self._minus_bound, self.integral_bound)
         tau_p, tau_d = p.K_P * e, p.K_D * e_dot
         tau = tau_p + p.K_I * candidate + tau_d
-        # Anti-windup: integrate only where that does not deepen saturation.
-        winding = (np.abs(tau) > self.limit) & (np.sign(e) == np.sign(tau))
-        self.integral = np.where(winding, self.integral, candidate)
+        # Anti-windup: integrate only where that does not deepen saturation; and never an error
+        # that was not measured (stale feedback).
+        hold = (np.abs(tau) > self.limit) & (np.sign(e) == np.sign(tau))
+        frozen = self._none_frozen
+        if self.stale.any(state):
+            stale = self.stale.joints(state)
+            hold |= stale
+            frozen = stale * 1.0
+        self.integral = np.where(hold, self.integral, candidate)
         tau_i = p.K_I * self.integral
         return ControlOutput(tau_p + tau_i + tau_d,
-                             {"integral_rad_s": self.integral, "tau_i": tau_i})
+                             {"integral_rad_s": self.integral, "tau_i": tau_i, "frozen": frozen})

@@ -21,6 +21,14 @@ parameters, which in simulation are the plant's true values (before any payload)
 Discrete time: tau uses a_hat of this tick; a_hat then takes one explicit-Euler
 step of length dt. Projection, sigma-modification and restart on payload events
 (:mod:`hil.controllers.adaptation`) are available and off by default.
+
+Stale feedback: eq. 17 is driven by the measured S, and Y(q, q', q_r', q_r'') and
+S = q~' + lambda q~ couple every joint (Y's rows mix all of q and q'). On a tick
+where any joint's reading is stale the whole step is skipped, a_hat' = 0 (no sigma
+leak either: a_hat stays to the bit), and ``frozen`` = 1.0 is logged; the torque
+(eq. 13) is still computed from the last known state. V' = -S^T K_D S does not
+hold across such ticks (nothing cancels S^T Y a~ there), but nothing is learnt
+from an S nobody measured.
 """
 from __future__ import annotations
 
@@ -29,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.controllers.adaptation import Adaptation, RobustAdaptation
-from hil.controllers.base import Controller, ControllerContext
+from hil.controllers.base import Controller, ControllerContext, StaleFeedback
 from hil.signals import ControlOutput, JointState, Reference
 from hil.table import Table
 
@@ -45,7 +53,7 @@ class SlotineLiParams:
 
 
 class SlotineLi(Controller):
-    internals = ("S", "a_hat", "V")
+    internals = ("S", "a_hat", "V", "frozen")
 
     @classmethod
     def parse(cls, t: Table, ctx: ControllerContext) -> SlotineLiParams:
@@ -61,6 +69,7 @@ class SlotineLi(Controller):
 
     def __init__(self, params: SlotineLiParams, ctx: ControllerContext):
         self.p = params
+        self.stale = StaleFeedback(ctx.feedback_period_ticks)
         self.dt = ctx.dt_s
         self.model = ctx.model
         self.a = ctx.model.parameters(params.friction)  # for V only
@@ -84,5 +93,7 @@ class SlotineLi(Controller):
         tau = Y.dot(a_hat) - p.K_D * S  # eq. 13 (eq. 20 with friction)
         a_tilde = a_hat - self.a
         V = (0.5 * S).dot(self.model.inertia_matrix(q)).dot(S) + (0.5 * a_tilde).dot(self.P_inv * a_tilde)  # eq. 15
-        self.adaptation.step(Y.T.dot(S))  # eq. 17: a_hat' = -P Y^T S
-        return ControlOutput(tau, {"S": S, "a_hat": a_hat, "V": float(V)})
+        frozen = self.stale.any(state)
+        if not frozen:
+            self.adaptation.step(Y.T.dot(S))  # eq. 17: a_hat' = -P Y^T S
+        return ControlOutput(tau, {"S": S, "a_hat": a_hat, "V": float(V), "frozen": float(frozen)})
