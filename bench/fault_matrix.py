@@ -30,7 +30,7 @@ from firmware_bridge.protocols.odrive import CLOSED_LOOP_CONTROL  # noqa: E402
 from sim_plant.drivers.odrive import SimODriveDriver  # noqa: E402
 
 CONFIGS = ROOT / "configs"
-STALE = 51  # the default stale_feedback_s = 0.05 s at 1 kHz, plus the tick that sees it
+STALE = 21  # the default stale_feedback_s = 0.02 s at 1 kHz, plus the tick that sees it
 FROZEN = 50  # frozen_feedback_ticks set for the matrix
 MOVING = {"kind": "sine", "amplitude_rad": [0.3, 0.4], "frequency_hz": 0.5, "offset_rad": [-1.5708, 0.0]}
 

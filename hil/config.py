@@ -320,7 +320,7 @@ def parse_config(raw: dict, source: Path) -> Config:
     trajectory = TRAJECTORIES[tkind].parse(tt, n if space == "joint" else ctx.model.task_dims)
     tt.done()
     st = root.table("safety") or Table({}, "safety", str(source))
-    safety = SafetyConfig(st.number("stale_feedback_s", 0.05, min=0.0, strict_min=True),
+    safety = SafetyConfig(st.number("stale_feedback_s", 0.02, min=0.0, strict_min=True),
                           st.number("soft_start_s", 0.0, min=0.0),
                           st.number("torque_rate_limit_nm_s", None, min=0.0, strict_min=True),
                           st.per_joint("brake_damping_nm_s_rad", n, 1.0, min=0.0),

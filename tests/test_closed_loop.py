@@ -194,7 +194,7 @@ def test_hil_sim_serves_a_plant_another_process_drives(tmp_path):
 
 
 def test_a_silent_driver_stops_the_run(tmp_path, monkeypatch):
-    """The elbow's driver stops answering at 0.5 s; 50 ms later (stale_feedback_s) the run stops."""
+    """The elbow's driver stops answering at 0.5 s; 20 ms later (stale_feedback_s) the run stops."""
     from hil.safety import SafetyStop
     from sim_plant.drivers import SIM_DRIVERS
     from sim_plant.drivers.mit import SimMitDriver
@@ -205,12 +205,12 @@ def test_a_silent_driver_stops_the_run(tmp_path, monkeypatch):
             return answered and not (self.can_id == 2 and t >= 0.5)
 
     monkeypatch.setitem(SIM_DRIVERS, "mit", Mute)
-    with pytest.raises(SafetyStop, match=r"no feedback from joint elbow for 51 ticks \(limit 50\)"):
+    with pytest.raises(SafetyStop, match=r"no feedback from joint elbow for 21 ticks \(limit 20\)"):
         run(load_config(CONFIGS / "two_link_pd.toml"), tmp_path / "mute.mcap")
     m = analyze(tmp_path / "mute.mcap")
     stop = [e for e in m["events"] if e["kind"] == "safety_stop"]
-    assert len(stop) == 1 and stop[0]["t_s"] == pytest.approx(0.551)
-    assert m["ticks"] == 551 and m["events"][-2]["kind"] == "stop"
+    assert len(stop) == 1 and stop[0]["t_s"] == pytest.approx(0.521)
+    assert m["ticks"] == 521 and m["events"][-2]["kind"] == "stop"
 
 
 def test_leaving_the_hard_position_limits_stops_the_run(tmp_path):

@@ -154,15 +154,16 @@ def test_internals_keep_one_type_and_shape_fresh_or_stale(kind):
 # -- closed loop: the main job with replies lost --------------------------------------------------
 
 def test_main_job_a_hat_stands_still_exactly_on_the_stale_ticks_of_its_log(tmp_path):
-    """30 % of every joint's replies lost from 0.5 s, and the elbow silent for 40 ticks at 1.5 s.
+    """30 % of every joint's replies lost from 0.5 s, and the elbow silent for 15 ticks at 1.5 s
+    (inside the 20-tick stale limit).
     The logged a_hat of tick k is the one tick k's torque used (before its step), so a stale
     tick k shows as a_hat(k + 1) == a_hat(k); frozen is 1 exactly on the stale ticks."""
     over = ["loop.duration_s=2.5", "faults=[{kind='drop_replies', rate=0.3, start_s=0.5}, "
-                                   "{kind='drop_replies', joint='elbow', start_s=1.5, duration_s=0.04}]"]
+                                   "{kind='drop_replies', joint='elbow', start_s=1.5, duration_s=0.015}]"]
     log = read_log(run(load_config(MAIN, over), tmp_path / "lossy.mcap").log_path)
     c, age = log.topics["/controller"], log.topics["/joint_state"]["age_ticks"]
     stale = (age > 0).any(axis=1)
-    assert len(stale) == 2500 and 1000 < stale.sum() < 1200 and age[:, 1].max() >= 40
+    assert len(stale) == 2500 and 1000 < stale.sum() < 1200 and age[:, 1].max() >= 15
     np.testing.assert_array_equal(c["frozen"], stale.astype(float))
     a_hat = c["a_hat"]
     same = (a_hat[1:] == a_hat[:-1]).all(axis=1)  # tick k's step left a_hat as it was
