@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from hil import analysis
-from hil.analysis import analyze, read_log
+from hil.analysis import analyze, analyze_log, read_log
 from hil.clock import measure_floor
 from hil.config import load_config
 from hil.runner import run, with_overrides
@@ -231,14 +231,9 @@ def analysis_speed(duration_s: float, out: Path) -> dict:
     t = time.perf_counter()
     analyze(res.log_path)
     columns_s = time.perf_counter() - t
-    columnar = analysis._columns
-    analysis._columns = lambda reader, topics, progress=None: None  # the per-tick JSON messages instead
-    try:
-        t = time.perf_counter()
-        analyze(res.log_path)
-        json_s = time.perf_counter() - t
-    finally:
-        analysis._columns = columnar
+    t = time.perf_counter()
+    analyze_log(read_log(res.log_path, blocks=False))  # the per-tick JSON messages instead
+    json_s = time.perf_counter() - t
     return {"ticks": res.loop.ticks, "mb": out.stat().st_size / 1e6, "columns": res.loop.ticks / columns_s,
             "json": res.loop.ticks / json_s}
 

@@ -1,151 +1,17 @@
-"""Reading logs back: arrays per signal, and the metrics of ``hil analyze``."""
+"""The metrics of ``hil analyze``, and tables of a log's ticks (:mod:`hil.log_reader`
+reads the file)."""
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import orjson
-from mcap.reader import make_reader
-from mcap.records import Channel, Message, Metadata
-from mcap.stream_reader import StreamReader
 
-from hil.columns import MEDIA_TYPE as COLUMNS_MEDIA_TYPE
-from hil.columns import unpack
-from hil.log import REFERENCE_KEYS, TICK_TOPIC
+from hil.log import REFERENCE_KEYS
+from hil.log_reader import Log, LogError, first_line, is_number, read_log, read_warning
 from hil.trajectories import TRAJECTORIES
 
-
-class LogError(Exception):
-    """The log cannot be read; ``str()`` names the file and the problem."""
-
-
-@dataclass
-class Log:
-    """A log's per-tick signals as arrays (rows: ticks, columns: joints)."""
-
-    path: Path
-    config: dict
-    joints: list[str]
-    topics: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
-    events: list[dict] = field(default_factory=list)
-    recovered: bool = False  # the file was not closed; read up to its last complete chunk
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)  # every metadata record, by name
-
-
-def _seeking(f, topics, progress=None):
-    """(metadata, (topic, data) pairs, columns or None) of a finished, indexed file.
-    When the columnar blocks hold every tick, only /events is read as messages."""
-    reader = make_reader(f)
-    meta = {m.name: m.metadata for m in reader.iter_metadata()}
-    try:
-        columns = _columns(reader, topics, progress)
-    except Exception:  # unreadable blocks in a finished file: the messages are the record
-        columns = None
-    wanted = ["/events"] if columns is not None else [TICK_TOPIC, *topics, "/events"]  # (old logs: per part)
-    return meta, [(c.topic, m.data) for _, c, m in reader.iter_messages(topics=wanted)], columns
-
-
-def _columns(reader, topics, progress=None) -> dict[str, dict[str, np.ndarray]] | None:
-    """The wanted topics from the columnar blocks, if they cover every tick of the log."""
-    summary = reader.get_summary()
-    timing = [cid for cid, ch in summary.channels.items() if ch.topic in (TICK_TOPIC, "/timing")]
-    ticks = sum(summary.statistics.channel_message_counts.get(cid, 0) for cid in timing) if summary.statistics else -1
-    if not any(i.media_type == COLUMNS_MEDIA_TYPE for i in summary.attachment_indexes):
-        return None
-    parts: dict[str, dict[str, list]] = {t: {} for t in topics}
-    seen = 0
-    for attachment in reader.iter_attachments():
-        if attachment.media_type != COLUMNS_MEDIA_TYPE:
-            continue
-        n, block = unpack(attachment.data, set(topics))
-        seen += n
-        if progress is not None:
-            progress(seen, ticks)
-        for topic, fields in block.items():
-            for name, values in fields.items():
-                parts[topic].setdefault(name, []).append(values)
-    if seen != ticks:
-        return None  # blocks missing (a log written before they existed, or cut short): use the messages
-    try:
-        out = {t: {k: np.concatenate(v) for k, v in fields.items()} for t, fields in parts.items()}
-    except ValueError:  # a signal's shape differs between blocks
-        return None
-    if any(len(v) != ticks for fields in out.values() for v in fields.values()):
-        return None  # a signal left out of some blocks: the messages hold it whole
-    return out
-
-
-def _streaming(f, topics):
-    """The same from the start of a file whose end is missing (a killed run): every
-    complete chunk is read, the torn one at the end is not."""
-    meta, channels, messages = {}, {}, []
-    wanted = {TICK_TOPIC, *topics, "/events"}
-    try:
-        for record in StreamReader(f, record_size_limit=1 << 30).records:
-            if isinstance(record, Channel):
-                channels[record.id] = record.topic
-            elif isinstance(record, Metadata):
-                meta[record.name] = record.metadata
-            elif isinstance(record, Message) and channels.get(record.channel_id) in wanted:
-                messages.append((channels[record.channel_id], record.data))
-    except Exception:  # the torn end
-        pass
-    return meta, messages
-
-
-def read_log(path: str | Path, topics=("/joint_state", "/reference", "/command", "/controller", "/timing"),
-             progress=None) -> Log:
-    """Load ``topics`` (and /events) into arrays. A log that was not closed (a killed
-    run) is read up to its last complete chunk and marked ``recovered``.
-    ``progress(ticks_read, ticks)`` is called as blocks are read. Raises :class:`LogError`."""
-    path = Path(path)
-    try:
-        f = open(path, "rb")
-    except OSError as e:
-        raise LogError(f"{path}: cannot open log: {e.strerror}") from None
-    recovered = False
-    with f:
-        try:
-            if f.read(8) != b"\x89MCAP0\r\n":
-                raise LogError(f"{path}: not an MCAP file")
-            f.seek(0)
-            try:
-                meta, messages, columns = _seeking(f, topics, progress)
-            except Exception:  # no summary or a torn footer: recover what was flushed
-                f.seek(0)
-                meta, messages = _streaming(f, topics)
-                columns, recovered = None, True
-        except LogError:
-            raise
-        except Exception as e:  # the mcap reader raises many types on foreign files
-            raise LogError(f"{path}: not a readable MCAP log ({type(e).__name__}: {e})") from None
-    if "hil.config" not in meta:
-        raise LogError(f"{path}: not a hil log (no hil.config metadata)")
-    rows: dict[str, dict[str, list]] = {t: {} for t in topics}
-    events = []
-    for topic, data in messages:
-        msg = orjson.loads(data)
-        if topic == "/events":
-            events.append(msg)
-            continue
-        parts = ((t, msg[t[1:]]) for t in topics) if topic == TICK_TOPIC else ((topic, msg),)
-        for part, fields in parts:
-            cols = rows[part]
-            if topic == TICK_TOPIC:
-                cols.setdefault("t_s", []).append(msg["t_s"])
-            for key, value in fields.items():
-                cols.setdefault(key, []).append(value)
-    config = orjson.loads(meta["hil.config"]["json"])
-    log = Log(path, config, meta["hil.config"]["joints"].split(","), events=events, recovered=recovered,
-              metadata=meta)
-    if columns is not None:
-        log.topics.update(columns)
-    else:
-        for topic, cols in rows.items():
-            log.topics[topic] = {k: np.asarray(v) for k, v in cols.items()}
-    return log
+__all__ = ["Log", "LogError", "read_log", "read_warning", "analyze", "analyze_log", "tick_table", "to_dataframe"]
 
 
 SETPOINT_START = {"step": ("initial_rad", "target_rad"), "min_jerk": ("start_rad", "target_rad"),
@@ -273,27 +139,66 @@ def analyze(path: str | Path, window: str | None = None, tol_rad: float | None =
     return analyze_log(read_log(path, progress=progress), window, tol_rad)
 
 
+def _need(log: Log, topic: str, name: str, width: int | None = None) -> np.ndarray:
+    """``log.topics[topic][name]`` as analyze uses it: one row per tick, and (``width``)
+    at least that many columns; LogError naming the signal when the log's ticks lack it."""
+    values = log.topics.get(topic, {}).get(name)
+    rows = len(log.topics["/joint_state"]["t_s"])
+    ok = values is not None and len(values) == rows and (values.ndim == 1 if width is None else
+                                                         values.ndim == 2 and values.shape[1] >= width)
+    if not ok:
+        raise LogError(f"{log.path}: its ticks have no {topic[1:]}.{name}" + (f" of {width} columns" if width else ""))
+    return values
+
+
+def _setting(log: Log, section: str, key: str):
+    """``log.config[section][key]``; LogError naming it when the stored config lacks it."""
+    table = log.config.get(section)
+    if not isinstance(table, dict) or key not in table:
+        raise LogError(f"{log.path}: hil.config metadata has no {section}.{key}")
+    return table[key]
+
+
 def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = None) -> dict:
-    """:func:`analyze` of a log already read with :func:`read_log`."""
+    """:func:`analyze` of a log already read with :func:`read_log`. Raises LogError when
+    its config or ticks lack what the metrics need."""
     lo, hi = parse_window(window)
-    js, ref, cmd, tim = (log.topics[t] for t in ("/joint_state", "/reference", "/command", "/timing"))
+    js, ref, ctrl = (log.topics.get(t, {}) for t in ("/joint_state", "/reference", "/controller"))
     if "t_s" not in js:
         raise LogError(f"{log.path}: the log holds no ticks")
-    t = js["t_s"]
+    t = _need(log, "/joint_state", "t_s")
     sel = (t >= lo) & (t <= hi)
     if not sel.any():
         raise LogError(f"{log.path}: --window {window}: no tick there (the log runs from {t[0]:g} to {t[-1]:g} s)")
-    tol = default_tolerance(log.config) if tol_rad is None else tol_rad
-    tau = cmd["torque_nm"][sel]
+    rate = _setting(log, "loop", "rate_hz")
+    if not (is_number(rate) and rate > 0):
+        raise LogError(f"{log.path}: hil.config metadata: loop.rate_hz is {rate!r}, not a rate")
+    rate = float(rate)
+    if tol_rad is not None:
+        tol = tol_rad
+    else:
+        try:
+            tol = default_tolerance(log.config)
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
+            raise LogError(f"{log.path}: its hil.config trajectory gives no default tolerance ({first_line(e)}); "
+                           f"give one with --tol") from None
+    n = len(log.joints)
+    tau = _need(log, "/command", "torque_nm", n)[sel]
     ts = t[sel]
-    ctrl = log.topics["/controller"]
-    space = next(sp for sp, keys in REFERENCE_KEYS.items() if keys[0] in ref)
+    space = next((sp for sp, keys in REFERENCE_KEYS.items() if keys[0] in ref), None)
+    if space is None:
+        raise LogError(f"{log.path}: its ticks have no reference ({', '.join(k[0] for k in REFERENCE_KEYS.values())})")
     joints, task_axes = [], None
     if space == "joint":
-        err = js["position_rad"][sel] - ref["position_rad"][sel]
+        err = _need(log, "/joint_state", "position_rad", n)[sel] - _need(log, "/reference", "position_rad", n)[sel]
     else:  # compare what the controller tracks with the reference; q~ is not defined
         tracked, axes = TRACKED[space]
-        err = ctrl[tracked][sel] - ref[REFERENCE_KEYS[space][0]][sel]
+        actual = _need(log, "/controller", tracked, 1)
+        wanted = _need(log, "/reference", REFERENCE_KEYS[space][0], actual.shape[1])
+        if wanted.shape != actual.shape:
+            raise LogError(f"{log.path}: its ticks' controller.{tracked} and reference.{REFERENCE_KEYS[space][0]} "
+                           f"differ in shape")
+        err = actual[sel] - wanted[sel]
         tols = tol if isinstance(tol, list) else [tol] * err.shape[1]
         task_axes = [_error_metrics(name, ts, err[:, i], tols[i], unit) | {"tolerance": tols[i]}
                      for i, (name, unit) in enumerate(axes[:err.shape[1]])]
@@ -302,10 +207,11 @@ def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = Non
                                tol if space == "joint" else 0.0, "rad")
         entry["rms_torque_nm"] = float(np.sqrt(np.mean(tau[:, i] ** 2))) if ts.size else None
         joints.append(entry)
+    tim = {name: _need(log, "/timing", name) for name in ("t_s", "lateness_us", "compute_us", "overrun")}
     tsel = (tim["t_s"] >= lo) & (tim["t_s"] <= hi)
-    rate = float(log.config["loop"]["rate_hz"])
     lyapunov = None
-    V = ctrl["V"] if "V" in ctrl else ctrl["V_motion"] + ctrl["V_force"] if "V_motion" in ctrl else None
+    V = _need(log, "/controller", "V") if "V" in ctrl else \
+        _need(log, "/controller", "V_motion") + _need(log, "/controller", "V_force") if "V_motion" in ctrl else None
     if V is not None and V[sel].size:  # the Lyapunov monitor: on a matched model V must not increase
         V, tv = V[sel], ts
         dV = np.diff(V)
@@ -316,11 +222,14 @@ def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = Non
     return {
         "log": str(log.path),
         "recovered": log.recovered,
+        "ticks_lost": log.ticks_lost,  # of the whole log (not only the window); None: unknown
+        "events_lost": log.events_lost,
+        "damage": log.damage,
         "ticks": int(tsel.sum()),
         "rate_hz": rate,
         "duration_s": int(tsel.sum()) / rate,
-        "clock": log.config["loop"]["clock"],
-        "controller": log.config["controller"]["kind"],
+        "clock": _setting(log, "loop", "clock"),
+        "controller": _setting(log, "controller", "kind"),
         "space": space,
         "tolerance": tol,
         "tolerance_unit": {"joint": "rad", "task": "m", "force": "N", "hybrid": "m, N"}[space],

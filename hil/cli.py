@@ -1,6 +1,7 @@
-"""The ``hil`` command. Exit status: 0 done; 1 the run failed or stopped on a
-fault; 2 bad input (config, arguments, log file); 3 the log lost ticks;
-130 interrupted (SIGINT/SIGTERM), after a safe stop."""
+"""The ``hil`` command. Exit status (the README's table says when each applies): 0 done
+(a damaged log's salvage included); 1 the run stopped on a fault, after a safe stop;
+2 bad input (config, arguments, log file, output path, a missing optional package);
+3 the log lost ticks; 130 interrupted (SIGINT/SIGTERM), after a safe stop."""
 from __future__ import annotations
 
 import argparse
@@ -208,39 +209,76 @@ def _printing_events(plant):
 
 
 def cmd_config(args) -> int:
-    """Print the resolved config stored in a log, as TOML that ``hil run`` accepts."""
-    from hil.analysis import read_log
+    """Print the resolved config stored in a log, as TOML that ``hil run`` accepts; a
+    recovered or damaged log is said so on stderr (the config is whole: exit 0)."""
+    from hil.analysis import read_log, read_warning
     from hil.toml_out import dumps
 
-    config = dict(read_log(args.log, topics=()).config)
-    # without its log path, so that running it again cannot overwrite this log
-    config["log"] = {k: v for k, v in config.get("log", {}).items() if k != "path"}
+    log = read_log(args.log, topics=())
+    config = dict(log.config)
+    stored = config.get("log", {})
+    if isinstance(stored, dict):  # without its log path, so that running it again cannot overwrite this log
+        config["log"] = {k: v for k, v in stored.items() if k != "path"}
+    try:
+        toml = dumps(config)
+    except TypeError as e:  # a value TOML has no form for (null)
+        raise LogError(f"{args.log}: hil.config metadata cannot be written as TOML ({e})") from None
+    if (warning := read_warning(log)) is not None:
+        print(f"hil: {warning}", file=sys.stderr)
     print(f"# the resolved config of {args.log}")
-    print(dumps(config), end="")
+    print(toml, end="")
     return 0
 
 
 def cmd_export(args) -> int:
-    """One row per tick, one column per signal, as CSV or Parquet."""
+    """One row per tick, one column per signal, as CSV or Parquet. The file appears whole
+    or not at all: it is written beside --out and renamed over it when complete (what is
+    not a plain file, such as /dev/stdout, is written directly). A recovered or damaged log
+    is said so on stderr; what was salvaged is exported (exit 0)."""
     import csv
+    import os
 
-    from hil.analysis import read_log, tick_table
+    from hil.analysis import read_log, read_warning, tick_table
 
-    columns = tick_table(read_log(args.log))
+    log = read_log(args.log)
+    columns = tick_table(log)
     out = Path(args.out) if args.out else Path(args.log).with_suffix(f".{args.format}")
+    if out.exists() and out.samefile(args.log):
+        raise LogError(f"--out {out}: is the log itself")
     if args.format == "parquet":
         try:
             import pyarrow as pa
             import pyarrow.parquet as pq
         except ImportError:
             raise LogError("--format parquet needs pyarrow (pip install pyarrow)") from None
-        pq.write_table(pa.table(columns), out)
-    else:
-        with open(out, "w", newline="") as f:
+
+    def write(target) -> None:
+        if args.format == "parquet":
+            pq.write_table(pa.table(columns), target)
+            return
+        with open(target, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(columns)
             w.writerows(zip(*(c.tolist() for c in columns.values())))
-    print(f"{len(next(iter(columns.values())))} ticks, {len(columns)} columns -> {out}")
+
+    try:
+        if out.is_symlink() or (out.exists() and not out.is_file()):  # a link, device or pipe: not ours to replace
+            write(out)  # (a folder fails here)
+        else:
+            part = out.with_name(f".{out.name}.{os.getpid()}.part")
+            try:
+                write(part)
+                os.replace(part, out)
+            except BaseException:
+                part.unlink(missing_ok=True)
+                raise
+    except BrokenPipeError:  # --out /dev/stdout, and its reader went away: as for any output
+        raise
+    except OSError as e:
+        raise LogError(f"--out {out}: {e.strerror or e}") from None
+    if (warning := read_warning(log)) is not None:
+        print(f"hil: {warning}", file=sys.stderr)
+    print(f"{log.ticks} ticks, {len(columns)} columns -> {out}")
     return 0
 
 
@@ -259,20 +297,19 @@ class ReadProgress:
 def cmd_analyze(args) -> int:
     if args.tol is not None and not args.tol > 0:
         raise LogError(f"--tol: must be > 0, got {args.tol:g}")
-    if args.plot is None:
-        m = analyze(args.log, args.window, args.tol, progress=ReadProgress())
-    else:  # read the log once for the metrics and the figures; write them before printing
-        from hil.analysis import analyze_log, parse_window, read_log
+    from hil.analysis import analyze_log, parse_window, read_log, read_warning
+
+    parse_window(args.window)
+    if args.plot is not None:  # the figures' folder is checked before the log is read
         from hil.plots import plot_run, prepare_output
 
-        parse_window(args.window)
         prepare_output(args.plot)
-        log = read_log(args.log, progress=ReadProgress())
-        m = analyze_log(log, args.window, args.tol)
+    log = read_log(args.log, progress=ReadProgress())
+    m = analyze_log(log, args.window, args.tol)
+    if args.plot is not None:  # written before printing: a failure to write is the one line
         written = plot_run(log, args.plot, args.window)
-    if m["recovered"]:
-        print(f"hil: {args.log} was not closed (a killed run?): read {m['ticks']} ticks up to its last "
-              f"complete chunk", file=sys.stderr)
+    if (warning := read_warning(log)) is not None:
+        print(f"hil: {warning}", file=sys.stderr)
     print(json.dumps(m, indent=2) if args.json else format_summary(m))
     if args.plot is not None:
         print(f"plot: {', '.join(map(str, written))}", file=sys.stderr)
@@ -293,10 +330,11 @@ def cmd_compare(args) -> int:
     written = []
     if args.plot is not None:
         written = plot_compare([run_signals(log, args.window, r["label"]) for log, r in zip(logs, rows)], args.plot)
-    for r in rows:
-        if r["recovered"]:
-            print(f"hil: {r['log']} was not closed (a killed run?): read {r['ticks']} ticks up to its last "
-                  f"complete chunk", file=sys.stderr)
+    from hil.analysis import read_warning
+
+    for log in logs:
+        if (warning := read_warning(log)) is not None:
+            print(f"hil: {warning}", file=sys.stderr)
     print(json.dumps(rows, indent=2) if args.json else format_table(rows))
     if written:
         print(f"plot: {', '.join(map(str, written))}", file=sys.stderr)

@@ -14,7 +14,6 @@ import os
 import queue
 from collections.abc import Callable
 
-import can
 
 from sim_plant.hsp_board import HspDevicePort
 from sim_plant.server import PlantServer

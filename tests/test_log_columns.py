@@ -2,7 +2,7 @@
 import numpy as np
 from mcap.reader import make_reader
 
-from hil import analysis
+from hil import log_reader
 from hil.analysis import read_log
 from hil.columns import MEDIA_TYPE
 from hil.config import load_config
@@ -11,14 +11,13 @@ from hil.runner import run
 from conftest import CONFIGS
 
 
-def test_blocks_hold_every_tick_and_equal_the_messages(tmp_path, monkeypatch):
+def test_blocks_hold_every_tick_and_equal_the_messages(tmp_path):
     res = run(load_config(CONFIGS / "two_link_sim.toml", ["loop.duration_s=2.5"]), tmp_path / "c.mcap")
     with open(res.log_path, "rb") as f:
         blocks = [a for a in make_reader(f).iter_attachments() if a.media_type == MEDIA_TYPE]
     assert len(blocks) == 3  # 1000 + 1000 + the last 500 ticks, written at close
     fast = read_log(res.log_path)
-    monkeypatch.setattr(analysis, "_columns", lambda reader, topics: None)
-    slow = read_log(res.log_path)
+    slow = read_log(res.log_path, blocks=False)
     assert fast.events == slow.events and set(fast.topics) == set(slow.topics)
     for topic, fields in slow.topics.items():
         assert set(fast.topics[topic]) == set(fields), topic
@@ -46,7 +45,6 @@ def test_a_log_as_a_dataframe(tmp_path):
 def test_a_signal_missing_from_some_blocks_is_read_from_the_messages(tmp_path):
     """A controller internal whose shape changes mid-run cannot be a column: the reader
     notices the blocks do not hold it whole and reads the messages instead (same arrays)."""
-    from types import SimpleNamespace
     from hil.log import McapLog
     from hil.safety import SafeCommand
     from hil.signals import JointState, Reference
@@ -58,8 +56,7 @@ def test_a_signal_missing_from_some_blocks_is_read_from_the_messages(tmp_path):
         log.tick(k * 1e-3, k, state, Reference(z, z, z), z, SafeCommand(z, np.zeros(1, bool), False), {"x": x},
                  {"scheduled_s": 0.0, "overrun": False})
     log.close()
-    import orjson
     from mcap.reader import make_reader
     with open(tmp_path / "s.mcap", "rb") as f:  # read_log needs hil.config; check the columns path directly
         reader = make_reader(f)
-        assert analysis._columns(reader, ("/controller", "/timing")) is None
+        assert log_reader._columns(reader, ("/controller", "/timing")) is None

@@ -564,8 +564,9 @@ def test_an_odrives_cyclic_feedback_period_widens_the_trapezoid_gap():
 
 def test_an_encoder_jump_hidden_in_a_dropout_is_caught_end_to_end(tmp_path):
     """Found in review: the elbow's replies drop for 25 ms and its encoder jumps 0.5 rad in that
-    window. With the URDF-style velocity limit set, the first reply after the gap stops the run."""
-    over = ["loop.duration_s=1.0", "joints.1.velocity_max_rad_s=5.0",
+    window. With the URDF-style velocity limit set, the first reply after the gap stops the run
+    (a gap longer than the trapezoid judges: the stale limit is raised above the default 20 ms)."""
+    over = ["loop.duration_s=1.0", "joints.1.velocity_max_rad_s=5.0", "safety.stale_feedback_s=0.05",
             "faults=[{kind='drop_replies', joint='elbow', start_s=0.48, duration_s=0.025}, "
             "{kind='encoder_jump', joint='elbow', start_s=0.49, jump_rad=0.5}]"]
     with pytest.raises(SafetyStop, match=r"encoder jump on joint elbow: moved \+0\.\d+ rad in 2\d ticks without "

@@ -29,7 +29,7 @@ import numpy as np
 
 from hil.controllers.adaptive_force import ForceLaw, ForceLawParams, needs_planar_force_sensor, normal_mass, \
     unit_normal
-from hil.controllers.base import ControllerContext, StaleFeedback
+from hil.controllers.base import ControllerContext
 from hil.controllers.operational_space import OperationalSpace, OperationalSpaceParams
 from hil.signals import ControlOutput, JointState, Reference
 from hil.table import Table

@@ -1,0 +1,504 @@
+"""Reading logs back: a log's signals as arrays, whatever happened to the file.
+
+Nothing is lost silently. A closed log is read record by record through its
+summary (index), each record checked on its own: a chunk of messages or a
+columnar block that fails its CRC (or cannot be parsed) is skipped and named
+in :attr:`Log.damage`, and the ticks the summary counts but no intact record
+holds are counted in :attr:`Log.ticks_lost`. A tick is read from whichever
+holds it intact: the columnar blocks, else the messages. A log that was not
+closed (a killed run), or whose summary is damaged, is read from its start up
+to the first record that cannot be read, and marked :attr:`Log.recovered`;
+how many ticks it lost is then unknown. A file that is not a hil log, or whose
+config or messages are not what hil writes, raises :class:`LogError`.
+"""
+from __future__ import annotations
+
+import io
+import os
+import struct
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import orjson
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.reader import SeekingReader
+from mcap.records import Attachment, Channel, Chunk, Message, Metadata
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+
+from hil.columns import MEDIA_TYPE as COLUMNS_MEDIA_TYPE
+from hil.columns import unpack
+from hil.log import TICK_TOPIC
+
+
+class LogError(Exception):
+    """The log cannot be read; ``str()`` names the file and the problem, on one line."""
+
+
+@dataclass
+class Log:
+    """A log's per-tick signals as arrays (rows: ticks, columns: joints)."""
+
+    path: Path
+    config: dict
+    joints: list[str]
+    topics: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    events: list[dict] = field(default_factory=list)
+    recovered: bool = False  # no readable summary (not closed, or its end damaged): read from the start
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)  # every metadata record, by name
+    ticks: int = 0  # ticks read: the rows of every per-tick array
+    ticks_lost: int | None = 0  # ticks the summary counts that no intact record holds; None: unknown (no summary)
+    events_lost: int | None = 0  # the same for /events
+    damage: str | None = None  # what was found damaged, e.g. "chunk at byte 1234 fails its CRC"; None: nothing
+
+
+_MAGIC = b"\x89MCAP0\r\n"
+_FOOTER_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, record length, summary start, summary offset start, summary CRC
+_RECORD_LIMIT = 1 << 30  # the longest record read when there is no index to check a length against
+#: the topics with one message per tick: /tick, or /timing in logs written one message per part
+_TICK_COUNTERS = (TICK_TOPIC, "/timing")
+
+
+class _BoundedFile:
+    """A log file whose ``read(n)`` never asks for more bytes than are left in it (as it
+    was when opened): a damaged length field in a record must not make Python allocate
+    terabytes (MemoryError) before finding the file shorter."""
+
+    def __init__(self, f):
+        self._f = f
+        self.size = os.fstat(f.fileno()).st_size
+
+    def read(self, n: int = -1) -> bytes:
+        left = max(0, self.size - self._f.tell())
+        return self._f.read(left if n < 0 or n > left else n)
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        return self._f.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+
+class _Damaged(Exception):
+    """A record is not what its index says; ``str()`` completes "chunk at byte N ..."."""
+
+
+class _NoIndex(Exception):
+    """The file has no summary that can be trusted: read it from its start. ``why`` says
+    what is wrong with its end (None: it ends before a footer, as a killed run's does)."""
+
+    def __init__(self, why: str | None = None):
+        super().__init__(why)
+        self.why = why
+
+
+#: what mcap's record parsers (and zstd) raise on bytes that are not the record expected
+_UNREADABLE = (_Damaged, McapError, ValueError, struct.error, zstandard.ZstdError)
+
+
+def _failure(e: Exception) -> str:
+    """The end of "chunk at byte N ..." for what reading it raised."""
+    if isinstance(e, CRCValidationError):
+        return "fails its CRC"
+    if isinstance(e, _Damaged):
+        return str(e)
+    return f"cannot be read ({type(e).__name__})"
+
+
+def first_line(e: Exception) -> str:
+    """``Type: message`` of an exception, its first line only (a LogError is one line)."""
+    lines = str(e).splitlines()
+    return f"{type(e).__name__}: {lines[0]}" if lines else type(e).__name__
+
+
+class _CheckedReader(SeekingReader):
+    """mcap's reader of a closed file, checking the CRCs the format has: the summary's
+    (when it fails, :meth:`get_summary` raises :class:`_NoIndex`), each chunk's and each
+    attachment's. Chunks, attachments and metadata records (which have no CRC) are read
+    at the offsets their indexes give, so a damaged one hides no other: one that fails
+    its CRC or cannot be parsed is skipped and noted in ``damage`` (byte offset -> what
+    is wrong)."""
+
+    def __init__(self, f):
+        super().__init__(f)
+        self.file = f
+        self.damage: dict[int, str] = {}
+        self._trusted = None
+
+    def get_summary(self):
+        if self._trusted is None:
+            self._check_summary()
+            try:
+                summary = super().get_summary()
+            except _UNREADABLE as e:  # a summary without a CRC, not what the footer says
+                raise _NoIndex(f"its summary cannot be read ({type(e).__name__})") from None
+            if summary is None:
+                raise _NoIndex()
+            self._trusted = summary
+        return self._trusted
+
+    def _check_summary(self) -> None:
+        f = self.file
+        size = f.seek(0, io.SEEK_END)
+        if size < 2 * len(_MAGIC) + _FOOTER_BYTES:
+            raise _NoIndex()
+        at = size - len(_MAGIC) - _FOOTER_BYTES
+        f.seek(at)
+        tail = f.read(_FOOTER_BYTES + len(_MAGIC))
+        footer_length = (_FOOTER_BYTES - 9).to_bytes(8, "little")
+        if tail[-len(_MAGIC):] != _MAGIC or tail[0] != Opcode.FOOTER or tail[1:9] != footer_length:
+            raise _NoIndex()  # no footer: the writer never finished it
+        start, _, crc = struct.unpack_from("<QQI", tail, 9)
+        if start == 0:
+            raise _NoIndex()  # closed without a summary: nothing to check records against
+        if not len(_MAGIC) <= start <= at:
+            raise _NoIndex(f"its footer at byte {at} is damaged")
+        f.seek(start)
+        if crc and zlib.crc32(f.read(at + _FOOTER_BYTES - 4 - start)) != crc:  # up to the footer's own CRC
+            raise _NoIndex(f"its summary at byte {start} fails its CRC")
+
+    def _raw(self, offset: int, length: int, opcode: Opcode) -> bytes:
+        """The record of ``length`` bytes at ``offset``, as its index gives them."""
+        self.file.seek(offset)
+        raw = self.file.read(length)
+        if len(raw) != length or length < 9 or raw[0] != opcode or int.from_bytes(raw[1:9], "little") != length - 9:
+            raise _Damaged("is not what its index says")
+        return raw
+
+    def iter_attachments(self):
+        """Every attachment that passes its CRC, in the order written."""
+        for index in self.get_summary().attachment_indexes:
+            try:
+                raw = self._raw(index.offset, index.length, Opcode.ATTACHMENT)
+                crc = int.from_bytes(raw[-4:], "little")
+                if crc and zlib.crc32(raw[9:-4]) != crc:
+                    raise _Damaged("fails its CRC")
+                attachment = Attachment.read(ReadDataStream(io.BytesIO(raw[9:])))
+            except _UNREADABLE as e:
+                what = "columnar block" if index.media_type == COLUMNS_MEDIA_TYPE else f"attachment {index.name!r}"
+                self.damage[index.offset] = f"{what} at byte {index.offset} {_failure(e)}"
+                continue
+            yield attachment
+
+    def iter_metadata(self):
+        """Every metadata record that can be parsed (they carry no CRC), in the order written."""
+        for index in self.get_summary().metadata_indexes:
+            try:
+                raw = self._raw(index.offset, index.length, Opcode.METADATA)
+                record = Metadata.read(ReadDataStream(io.BytesIO(raw[9:])))
+            except _UNREADABLE as e:
+                self.damage[index.offset] = f"metadata {index.name!r} at byte {index.offset} {_failure(e)}"
+                continue
+            yield record
+
+    def intact_messages(self, topics) -> list[tuple[str, bytes]]:
+        """(topic, data) of the messages on ``topics`` in each chunk that holds some and
+        passes its checks, in log-time order (ties: as written)."""
+        summary = self.get_summary()
+        ids = {cid for cid, ch in summary.channels.items() if ch.topic in topics}
+        found = []
+        for index in sorted(summary.chunk_indexes, key=lambda i: i.chunk_start_offset):
+            if index.message_index_offsets and not ids & index.message_index_offsets.keys():
+                continue  # none of the wanted channels in it (its message index says)
+            try:
+                records = self._chunk_records(index)
+            except _UNREADABLE as e:
+                self.damage[index.chunk_start_offset] = f"chunk at byte {index.chunk_start_offset} {_failure(e)}"
+                continue
+            found += [(r.log_time, summary.channels[r.channel_id].topic, r.data)
+                      for r in records if isinstance(r, Message) and r.channel_id in ids]
+        found.sort(key=lambda m: m[0])
+        return [(topic, data) for _, topic, data in found]
+
+    def _chunk_records(self, index) -> list:
+        raw = self._raw(index.chunk_start_offset, index.chunk_length, Opcode.CHUNK)
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(raw[9:])))
+        # sizes from the (checked) index: a damaged header cannot make zstd allocate gigabytes
+        if (chunk.compression, len(chunk.data), chunk.uncompressed_size) != \
+                (index.compression, index.compressed_size, index.uncompressed_size):
+            raise _Damaged("is not what its index says")
+        return breakup_chunk(chunk, validate_crc=True)
+
+
+def _message_count(summary, topics) -> int | None:
+    """How many messages on ``topics`` the summary's statistics count (None without statistics)."""
+    if summary.statistics is None:
+        return None
+    ids = [cid for cid, ch in summary.channels.items() if ch.topic in topics]
+    return sum(summary.statistics.channel_message_counts.get(cid, 0) for cid in ids)
+
+
+def _layout(parts: dict[str, dict[str, np.ndarray]]) -> dict:
+    """Which signals ``parts`` holds and the shape of one tick of each."""
+    return {topic: {name: v.shape[1:] for name, v in fields.items()} for topic, fields in parts.items()}
+
+
+def _blocks(reader, topics, progress=None, ticks: int = 0) -> list[tuple[np.ndarray, dict]]:
+    """(tick times, {topic: {field: array}}) of each columnar block that can be read, in
+    the order written: the wanted topics, one row per tick. ``progress(ticks_read, ticks)``
+    is called after each block."""
+    blocks, seen = [], 0
+    for attachment in reader.iter_attachments():
+        if attachment.media_type != COLUMNS_MEDIA_TYPE:
+            continue
+        try:
+            n, block = unpack(attachment.data, {*topics, "/timing"})
+            t = block["/timing"]["t_s"]
+        except Exception:  # not packed as unpack() reads (or damaged, when read without its CRC checked)
+            continue
+        parts = {topic: block.get(topic, {}) for topic in topics}
+        if len(t) != n or any(len(v) != n for fields in parts.values() for v in fields.values()):
+            continue
+        blocks.append((t, parts))
+        seen += n
+        if progress is not None:
+            progress(seen, ticks)
+    return blocks
+
+
+def _columns(reader, topics, progress=None) -> dict[str, dict[str, np.ndarray]] | None:
+    """The wanted topics from the columnar blocks, if the readable blocks cover every tick of the log."""
+    summary = reader.get_summary()
+    ticks = _message_count(summary, _TICK_COUNTERS)
+    if ticks is None or not any(i.media_type == COLUMNS_MEDIA_TYPE for i in summary.attachment_indexes):
+        return None
+    blocks = _blocks(reader, topics, progress, ticks)
+    if not blocks or sum(len(t) for t, _ in blocks) != ticks:
+        return None  # blocks missing (a log written before they existed, damaged, cut short): use the messages
+    if any(_layout(parts) != _layout(blocks[0][1]) for _, parts in blocks):
+        return None  # a signal left out of some blocks (or reshaped): the messages hold it whole
+    return {topic: {name: np.concatenate([parts[topic][name] for _, parts in blocks]) for name in fields}
+            for topic, fields in blocks[0][1].items()}
+
+
+@dataclass
+class _Records:
+    """What was read of a file, before decoding."""
+
+    metadata: dict[str, dict[str, str]]
+    messages: list[tuple[str, bytes]]  # (topic, JSON), in log-time order
+    columns: dict[str, dict[str, np.ndarray]] | None  # every tick, from the blocks; None: from the messages
+    ticks: int | None  # how many ticks the summary counts; None: unknown
+    events: int | None  # how many /events messages it counts
+    damage: dict[int, str]  # byte offset -> what is damaged there
+    recovered: bool
+
+
+def _read_indexed(reader: _CheckedReader, path: Path, topics, progress, blocks: bool = True) -> _Records:
+    """A closed file, through its summary; raises :class:`_NoIndex` when it has none to trust."""
+    summary = reader.get_summary()
+    meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    if "hil.config" not in meta:
+        lost = [i.offset for i in summary.metadata_indexes if i.name == "hil.config"]
+        if lost:
+            raise LogError(f"{path}: its hil.config metadata at byte {lost[0]} cannot be read")
+    try:
+        columns = _columns(reader, topics, progress) if blocks else None
+    except Exception:  # blocks that cannot be read: the messages are the record
+        columns = None
+    wanted = ["/events"] if columns is not None else [*_TICK_COUNTERS, *topics, "/events"]  # (old logs: per part)
+    return _Records(meta, reader.intact_messages(wanted), columns, _message_count(summary, _TICK_COUNTERS),
+                    _message_count(summary, ("/events",)), reader.damage, recovered=False)
+
+
+def _read_stream(f, topics, why: str | None) -> _Records:
+    """A file without a summary to trust (a killed run's), from its start: the messages
+    of every chunk that passes its CRC, up to the first record that cannot be read (the
+    torn end). ``why``: what is wrong with its end (None: it was not closed)."""
+    meta, channels, messages, damage = {}, {}, [], {}
+    if why is not None:
+        damage[f.size] = why  # after every record: said last
+    f.seek(0)
+    wanted = {*_TICK_COUNTERS, *topics, "/events"}
+    records = StreamReader(f, emit_chunks=True, record_size_limit=_RECORD_LIMIT).records
+    while True:
+        at = f.tell()
+        try:
+            record = next(records)
+        except StopIteration:
+            break
+        except _UNREADABLE:  # the torn end, or damage after which no record boundary is known
+            break
+        inner = [record]
+        if isinstance(record, Chunk):
+            try:
+                inner = breakup_chunk(record, validate_crc=True)
+            except _UNREADABLE as e:
+                damage[at] = f"chunk at byte {at} {_failure(e)}"
+                continue
+        for r in inner:
+            if isinstance(r, Channel):
+                channels[r.id] = r.topic
+            elif isinstance(r, Metadata):
+                meta[r.name] = r.metadata
+            elif isinstance(r, Message) and channels.get(r.channel_id) in wanted:
+                messages.append((channels[r.channel_id], r.data))
+    return _Records(meta, messages, None, None, None, damage, recovered=True)
+
+
+def _config(path: Path, meta: dict[str, dict[str, str]]) -> tuple[dict, list[str]]:
+    """(config, joint names) of the ``hil.config`` metadata record."""
+    record = meta.get("hil.config")
+    if record is None:
+        raise LogError(f"{path}: not a hil log (no hil.config metadata)")
+    for key in ("json", "joints"):
+        if key not in record:
+            raise LogError(f"{path}: hil.config metadata has no {key!r}")
+    try:
+        config = orjson.loads(record["json"])
+    except orjson.JSONDecodeError as e:
+        raise LogError(f"{path}: hil.config metadata is not JSON ({first_line(e)})") from None
+    if not isinstance(config, dict):
+        raise LogError(f"{path}: hil.config metadata is not a JSON object")
+    return config, record["joints"].split(",")
+
+
+def is_number(x) -> bool:
+    """A JSON number (not a boolean)."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _column(path: Path, topic: str, name: str, values: list, rows: int) -> np.ndarray:
+    """One signal of the messages as an array; LogError if it is not numbers of one shape in every message."""
+    if len(values) != rows:
+        raise LogError(f"{path}: {topic} field {name!r} is missing from some messages")
+    try:
+        column = np.asarray(values)
+    except (ValueError, OverflowError):
+        raise LogError(f"{path}: {topic} field {name!r} changes shape between messages") from None
+    if column.dtype.kind not in "biuf":
+        raise LogError(f"{path}: {topic} field {name!r} holds values that are not numbers")
+    return column
+
+
+def _decode(path: Path, messages, topics) -> tuple[list[dict], dict[str, dict[str, np.ndarray]], np.ndarray]:
+    """(events, {topic: {field: array}}, tick times) of the (topic, JSON) messages.
+    Raises LogError naming the first message (counted from 0 on its topic) that is not
+    what hil writes."""
+    rows: dict[str, dict[str, list]] = {t: {} for t in topics}
+    events, times, counts = [], [], {}
+    for topic, data in messages:
+        n = counts[topic] = counts.get(topic, -1) + 1
+        try:
+            msg = orjson.loads(data)
+        except orjson.JSONDecodeError:
+            raise LogError(f"{path}: message {n} on {topic} is not JSON") from None
+        if topic == "/events":
+            if not (isinstance(msg, dict) and is_number(msg.get("t_s")) and isinstance(msg.get("kind"), str)
+                    and isinstance(msg.get("message"), str)):
+                raise LogError(f"{path}: message {n} on /events is not a hil event (t_s, kind, message)")
+            events.append(msg)
+            continue
+        if not (isinstance(msg, dict) and is_number(msg.get("t_s"))):
+            raise LogError(f"{path}: message {n} on {topic} is not a hil tick (an object with t_s)")
+        if topic in _TICK_COUNTERS:
+            times.append(msg["t_s"])
+        if topic == TICK_TOPIC:
+            for part in topics:
+                fields = msg.get(part[1:])
+                if not isinstance(fields, dict):
+                    raise LogError(f"{path}: message {n} on {TICK_TOPIC} has no {part[1:]} object")
+                cols = rows[part]
+                cols.setdefault("t_s", []).append(msg["t_s"])
+                for key, value in fields.items():
+                    cols.setdefault(key, []).append(value)
+        elif topic in rows:  # a log written one message per part
+            for key, value in msg.items():
+                rows[topic].setdefault(key, []).append(value)
+    arrays = {topic: {k: _column(path, topic, k, v, len(cols["t_s"])) for k, v in cols.items()}
+              for topic, cols in rows.items()}
+    return events, arrays, np.asarray(times, dtype=float)
+
+
+def _fill_from_blocks(arrays, t: np.ndarray, blocks) -> tuple[dict[str, dict[str, np.ndarray]], np.ndarray]:
+    """The ticks read from the messages (``arrays``, at times ``t``) and, in time order
+    with them, the ticks of the columnar ``blocks`` the messages lack (their chunks were
+    damaged). A block whose signals differ from the messages' adds nothing."""
+    pieces = [(t, arrays)] if len(t) else []
+    for times, parts in blocks:
+        new = ~np.isin(times, t)
+        if not new.any() or (pieces and _layout(parts) != _layout(pieces[0][1])):
+            continue
+        pieces.append((times[new], {topic: {k: v[new] for k, v in fields.items()} for topic, fields in parts.items()}))
+    if not pieces:
+        return arrays, t
+    times = np.concatenate([p[0] for p in pieces])
+    order = np.argsort(times, kind="stable")
+    merged = {topic: {k: np.concatenate([p[1][topic][k] for p in pieces])[order] for k in fields}
+              for topic, fields in pieces[0][1].items()}
+    return merged, times[order]
+
+
+def _describe(damage: dict[int, str]) -> str | None:
+    """The damage found, in file order, on one line (the first three, then how many more)."""
+    found = [damage[at] for at in sorted(damage)]
+    if len(found) > 3:
+        found = found[:3] + [f"{len(found) - 3} more damaged records"]
+    return "; ".join(found) or None
+
+
+def read_log(path: str | Path, topics=("/joint_state", "/reference", "/command", "/controller", "/timing"),
+             progress=None, blocks: bool = True) -> Log:
+    """Load ``topics`` (and /events) into arrays. Each tick comes from the columnar
+    blocks or the messages, whichever holds it intact; damaged records are skipped, named
+    in ``damage`` and their ticks counted in ``ticks_lost`` (``ticks + ticks_lost`` is
+    the number of ticks the file's summary counts). A log that was not closed (a killed
+    run) or whose summary is damaged is read up to its last readable chunk and marked
+    ``recovered`` (``ticks_lost`` and ``events_lost`` then None: unknown).
+    ``progress(ticks_read, ticks)`` is called as blocks are read. ``blocks=False`` reads
+    the ticks from the JSON messages even where the blocks hold them (to compare the two,
+    and to time them). Raises :class:`LogError`
+    (one line, naming the file) when the file cannot be read as a hil log."""
+    path = Path(path)
+    try:
+        f = open(path, "rb")
+    except OSError as e:
+        raise LogError(f"{path}: cannot open log: {e.strerror}") from None
+    with f:
+        try:
+            if f.read(len(_MAGIC)) != _MAGIC:
+                raise LogError(f"{path}: not an MCAP file")
+            f.seek(0)
+            bounded = _BoundedFile(f)
+            reader = _CheckedReader(bounded)
+            try:
+                records = _read_indexed(reader, path, topics, progress, blocks)
+            except _NoIndex as e:
+                records = _read_stream(bounded, topics, e.why)
+        except LogError:
+            raise
+        except Exception as e:  # the mcap reader raises many types on foreign files
+            raise LogError(f"{path}: not a readable MCAP log ({first_line(e)})") from None
+        config, joints = _config(path, records.metadata)
+        events, arrays, t = _decode(path, records.messages, topics)
+        if records.columns is not None:
+            arrays, ticks = records.columns, records.ticks
+        else:
+            if records.ticks is not None and len(t) < records.ticks:  # chunks lost: intact blocks may hold their ticks
+                arrays, t = _fill_from_blocks(arrays, t, _blocks(reader, topics))
+            ticks = len(t)
+    return Log(path, config, joints, topics=arrays, events=events, recovered=records.recovered,
+               metadata=records.metadata, ticks=ticks,
+               ticks_lost=None if records.ticks is None else records.ticks - ticks,
+               events_lost=None if records.events is None else records.events - len(events),
+               damage=_describe(records.damage))
+
+
+def read_warning(log: Log) -> str | None:
+    """What the CLI tells the user (one line) when ``log`` was not read whole: recovered
+    or damaged, with what was lost; None when it was read whole."""
+    if log.recovered:
+        if log.damage is None:
+            return f"{log.path} was not closed (a killed run?): read {log.ticks} ticks up to its last complete chunk"
+        return (f"{log.path} is damaged ({log.damage}): read {log.ticks} ticks from its start; "
+                f"how many were lost is unknown")
+    if log.damage is None:
+        return None
+    if log.ticks_lost is None:
+        return f"{log.path} is damaged ({log.damage}): read {log.ticks} ticks; how many were lost is unknown"
+    events = f", {log.events_lost} event{'s' if log.events_lost > 1 else ''} lost" if log.events_lost else ""
+    return f"{log.path} is damaged ({log.damage}): {log.ticks_lost} of {log.ticks + log.ticks_lost} ticks lost{events}"
