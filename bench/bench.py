@@ -9,6 +9,9 @@ Sections (``--only NAME``, repeatable, runs some of them):
     lockstep   the main job (configs/two_link_sim.toml) and the 6-DOF PID+MRAC arm
                (configs/arm6_pid_mrac.toml) in lockstep: x real time, per-stage
                p50/p99 from the log's /timing, and the rest of a tick (the plant)
+    writer     the log writer's throughput: in the caller's thread, and through the ring
+               to the writer process
+    inprocess  the main job in realtime with its plant in process, at three spin settings
     process    1 kHz realtime, plant in its own process, over SLCAN and over the HSP
                serial board (two_link_can_process.toml, two_link_serial_process.toml):
                overruns and p99 lateness against the floor, compute p50/p99
@@ -21,7 +24,7 @@ Sections (``--only NAME``, repeatable, runs some of them):
     python bench/bench.py                 # 10 s realtime cases, 10 hog runs of 10 s (about 7 min)
     python bench/bench.py --quick         # 2 s cases, 3 hog runs of 3 s (about 1 min): a check, not figures
     python bench/bench.py --only process  # one section
-    python bench/bench.py --readme        # also put the block into README.md between its bench markers
+    python bench/bench.py --docs          # also put the block into docs/performance.md between its bench markers
 
 Prints one Markdown block (machine line, a table per section, the targets table) on
 stdout; progress goes to stderr. A case that fails (a safety stop, a missing
@@ -49,7 +52,7 @@ from hil.config import load_config
 from hil.runner import run, with_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
-README = ROOT / "README.md"
+DOCS_PAGE = ROOT / "docs" / "performance.md"  # the page whose figures --docs rewrites
 START, END = "<!-- bench:start -->", "<!-- bench:end -->"
 SECTIONS = ("lockstep", "writer", "inprocess", "process", "priority", "hog", "arm6", "analysis")
 SPINS = (("default sleep-then-spin", ()), ("spinning the whole period (`loop.spin_s = 0.001`)", ("loop.spin_s=0.001",)),
@@ -462,13 +465,14 @@ def report(res: dict) -> tuple[str, list[tuple[str, str, bool | None]]]:
     return "\n".join(lines).rstrip() + "\n", targets
 
 
-def put_in_readme(block: str, readme: Path = README) -> None:
-    text = readme.read_text()
+def put_in_docs(block: str, page: Path = DOCS_PAGE) -> None:
+    """Replace what ``page`` holds between its bench markers with ``block``."""
+    text = page.read_text()
     if text.count(START) != 1 or text.count(END) != 1 or text.index(START) > text.index(END):
-        raise SystemExit(f"bench: {readme} needs one {START} ... {END} pair")
+        raise SystemExit(f"bench: {page} needs one {START} ... {END} pair")
     head, rest = text.split(START)
     _, tail = rest.split(END)
-    readme.write_text(f"{head}{START}\n{block}{END}{tail}")
+    page.write_text(f"{head}{START}\n{block}{END}{tail}")
 
 
 def main() -> None:
@@ -476,16 +480,18 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="short runs: a check that everything runs, not figures")
     ap.add_argument("--only", action="append", choices=SECTIONS, metavar="NAME",
                     help=f"run only this section (repeatable): {', '.join(SECTIONS)}")
-    ap.add_argument("--readme", action="store_true", help="replace README.md's figures between its bench markers")
+    ap.add_argument("--docs", action="store_true",
+                    help="also write the block into docs/performance.md, replacing the figures between its "
+                         "bench markers (needs every section)")
     args = ap.parse_args()
-    if args.readme and args.only:
-        ap.error("--readme needs every section (drop --only)")
+    if args.docs and args.only:
+        ap.error("--docs needs every section (drop --only)")
     results = run_bench(args.only or SECTIONS, args.quick)
     block, _ = report(results)
     print(block, end="")
-    if args.readme:
-        put_in_readme(block)
-        say(f"bench: {README} updated")
+    if args.docs:
+        put_in_docs(block)
+        say(f"bench: {DOCS_PAGE} updated")
 
 
 if __name__ == "__main__":

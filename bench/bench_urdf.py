@@ -1,4 +1,4 @@
-"""Benchmark: per-call cost of the URDF arm model (sim_plant.dynamics.urdf.UrdfArm).
+"""Benchmark: per-call cost of the URDF arm model (arm_model.urdf.UrdfArm).
 
     python bench/bench_urdf.py              # 20000 calls each
     python bench/bench_urdf.py --calls 5000
@@ -34,13 +34,13 @@ from pathlib import Path
 
 import numpy as np
 
+from arm_model import Link, TwoLink
+from arm_model.urdf import UrdfArm
 from hil.config import load_config
 from hil.controllers import ControllerContext
 from hil.controllers.slotine_li import SlotineLi
 from hil.signals import JointState, Reference
 from hil.table import Table
-from sim_plant.dynamics import Link, TwoLink
-from sim_plant.dynamics.urdf import UrdfArm
 
 ROOT = Path(__file__).resolve().parents[1]
 ARM6_JOINTS = ["base_yaw", "shoulder_pitch", "elbow_pitch", "wrist_roll", "wrist_pitch", "tool_roll"]

@@ -59,7 +59,7 @@ def slcan_us(cls, ticks: int = 5_000) -> float:
                     pass
                 t0 = time.perf_counter()
                 got = 0
-                while (msg := bus.recv(0.0)) is not None:
+                while bus.recv(0.0) is not None:
                     got += 1
                 spent += time.perf_counter() - t0
                 assert got == 2, got

@@ -1,6 +1,6 @@
 """The fault matrix: every injected fault kind, how fast the runtime stops, what it does.
 
-    python bench/fault_matrix.py            # all rows, a Markdown table (as in the README)
+    python bench/fault_matrix.py            # all rows, a Markdown table (as in docs/safety.md)
     python bench/fault_matrix.py --fast     # lockstep rows only (no realtime runs)
 
 Each row runs a shipped config with one ``[[faults]]`` entry (at 1 kHz; the fault
@@ -116,7 +116,7 @@ def run_row(row: Row, folder: Path) -> dict:
     return {"fault": row.name, "config": row.config, "stopped": reason != "completed", "reason": reason,
             "ticks_to_detection": detected if reason != "completed" else None, "bound": row.bound,
             "expect_stop": row.expect_stop, "stop_action": stop_action, "drivers_after_stop": seen,
-            "ticks_run": res.ticks, "ticks_logged": len(log.topics["/timing"]["tick"])}
+            "ticks_run": res.ticks, "ticks_logged": len(log.topics["/timing"]["tick"]), "log": log_path}
 
 
 def _seen_by_drivers(plant) -> str:

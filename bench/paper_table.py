@@ -1,5 +1,5 @@
 """Runs the paper scenarios (configs/paper/*.toml) and prints the settling-time table
-of the README next to the paper's figures.
+of docs/controllers.md next to the paper's figures.
 
     python bench/paper_table.py
 """

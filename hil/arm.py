@@ -7,10 +7,11 @@ import numpy as np
 
 from firmware_bridge.link import JointLink
 from hil.clock import Clock
+from hil.errors import RunStopped
 from hil.signals import JointState
 
 
-class DriverTimeout(Exception):
+class DriverTimeout(RunStopped):
     """Some joints did not answer, or answered with a fault; ``str()`` names them."""
 
 

@@ -17,11 +17,8 @@ from firmware_bridge.link import BusFault
 from firmware_bridge.serial_board import serial_load
 from firmware_bridge.transport import BusOpenError
 from hil.analysis import LogError, analyze
-from hil.arm import DriverTimeout
 from hil.config import SERIAL_BOARD, ConfigError, bus_load_of, load_config
-from hil.log_writer import LogWriterError
-from hil.loop import ControllerFault
-from hil.safety import SafetyStop
+from hil.errors import InputError, LogLost, RunStopped
 
 
 def _fmt(x, spec: str) -> str:
@@ -77,7 +74,7 @@ def format_summary(m: dict) -> str:
 
 
 def cmd_run(args) -> int:
-    from hil.runner import RunError, run, with_overrides
+    from hil.runner import run, with_overrides
 
     cfg = with_overrides(load_config(args.config, args.set), args.clock, args.duration)
     lines = []
@@ -102,18 +99,6 @@ def cmd_run(args) -> int:
     except KeyboardInterrupt:
         print("hil: interrupted; drivers stopped, log closed", file=sys.stderr)
         return 130
-    except (DriverTimeout, ControllerFault, RunError, SafetyStop, BusFault) as e:
-        print(f"hil: {e}; drivers stopped", file=sys.stderr)
-        return 1
-    except can.CanError as e:
-        print(f"hil: CAN bus error: {e}; stop frames sent where the bus allowed", file=sys.stderr)
-        return 1
-    except LogWriterError as e:  # the log stopped taking ticks mid-run: the run was stopped for it
-        print(f"hil: {e}; drivers stopped", file=sys.stderr)
-        return 3
-    except OSError as e:
-        print(f"hil: {e}", file=sys.stderr)
-        return 2
     if result.log_error is not None:  # [log] on_write_error = "continue": the run went on unlogged
         return _report_unlogged(result)
     m = analyze(result.log_path)
@@ -407,7 +392,7 @@ def build_parser() -> argparse.ArgumentParser:
     a = sub.add_parser("analyze", help="print the metrics of a log")
     a.add_argument("log", help="MCAP log written by hil run")
     a.add_argument("--window", help="START:END [s] of run time to analyse")
-    a.add_argument("--tol", type=float, help="settling tolerance [rad]")
+    a.add_argument("--tol", type=float, help="settling tolerance, in the log's unit (rad, m or N)")
     a.add_argument("--json", action="store_true", help="print one JSON object")
     a.add_argument("--plot", metavar="OUT", help="draw the run: OUT.png (.svg, .pdf) one file, else a folder "
                    "with one PNG per figure (needs matplotlib)")
@@ -423,19 +408,45 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: how each kind of failure ends a command: (kind, exit status, the line after "hil: "); the
+#: first kind that matches wins. A run raises the run kinds only after its safe stop.
+EXIT_STATUS = (
+    (InputError, 2, "{e}"),  # a config, an argument, a log file, an output path, a missing package
+    (BusOpenError, 2, "{e}"),
+    (RunStopped, 1, "{e}; drivers stopped"),  # a safety stop, a silent driver, a controller fault
+    (BusFault, 1, "{e}; drivers stopped"),
+    (can.CanError, 1, "CAN bus error: {e}; stop frames sent where the bus allowed"),
+    (LogLost, 3, "{e}; drivers stopped"),  # a failed write, a dead writer, a log that does not read back
+    (BrokenPipeError, 1, None),  # the reader of our output went away (`hil analyze LOG | head`): no line
+    (OSError, 2, "{e}"),  # the system refused a file or device the command was given
+)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, LogError, BusOpenError) as e:
-        print(f"hil: {e}", file=sys.stderr)
-        return 2
-    except BrokenPipeError:  # the reader of our output went away (`hil analyze LOG | head`)
-        sys.stdout = None
-        return 1
     except KeyboardInterrupt:  # outside a run's stop (which reports itself): starting up, a summary, analyze
         print("hil: interrupted", file=sys.stderr)
         return 130
+    except Exception as e:
+        ending = exit_status(e)
+        if ending is None:
+            raise  # a bug: its traceback is the report
+        status, line = ending
+        if line is None:
+            sys.stdout = None  # nothing more can be written to it
+        else:
+            print(f"hil: {line}", file=sys.stderr)
+        return status
+
+
+def exit_status(e: Exception) -> tuple[int, str | None] | None:
+    """(exit status, the line after "hil: ") of a failure, by :data:`EXIT_STATUS`; None for a bug."""
+    for kind, status, line in EXIT_STATUS:
+        if isinstance(e, kind):
+            return status, None if line is None else line.format(e=e)
+    return None
 
 
 if __name__ == "__main__":

@@ -21,16 +21,16 @@ from typing import Any
 import can
 import numpy as np
 
+from arm_model import MODELS, ArmModel, Link
 from firmware_bridge.bus_budget import MAX_LOAD, BusLoad, bus_load, frame_bits
 from firmware_bridge.protocols import PROTOCOLS, MotorDriver
 from firmware_bridge.protocols.force_sensor import ForceSensor
 from firmware_bridge.serial_board import HspJoint, serial_load
 from hil.controllers import CONTROLLERS, Controller, ControllerContext
 from hil.plugins import load_plugin, registered
+from hil.safety import SafetyConfig
 from hil.table import ConfigError, Table
 from hil.trajectories import TRAJECTORIES, Trajectory
-from sim_plant.dynamics import MODELS, ArmModel, Link
-from sim_plant.dynamics.urdf import UrdfArm
 from sim_plant.environment import Wall
 from sim_plant.faults import CORRUPT_MODES, FAULT_KINDS, Fault
 from sim_plant.server import Payload
@@ -92,6 +92,7 @@ class PlantConfig:
     def build_model(self):
         """A fresh model instance (a URDF arm's Pinocchio data is not shared between threads)."""
         if self.urdf is not None:
+            from arm_model.urdf import UrdfArm  # Pinocchio (the [urdf] extra): imported for URDF arms only
             u = self.urdf
             return UrdfArm.from_urdf(u.path, u.joint_names, self.gravity, u.viscous, u.coulomb,
                                      self.coulomb_velocity_rad_s, tip_frame=u.tip_frame, task_axes=u.task_axes)
@@ -130,6 +131,11 @@ class JointConfig:
         """A fresh host-side codec for this joint's CAN driver."""
         return PROTOCOLS[self.protocol].from_params(self.can_id, self.params)
 
+    def encodable(self) -> tuple[float, float]:
+        """The largest |position| [rad] and |velocity| [rad/s] its replies can carry (an HSP
+        board's floats: inf)."""
+        return self.driver().encodable() if self.protocol in PROTOCOLS else (math.inf, math.inf)
+
 
 @dataclass(frozen=True)
 class SensorConfig:
@@ -142,20 +148,6 @@ class SensorConfig:
 
     def device(self) -> ForceSensor:
         return ForceSensor(self.can_id, self.reply_id, self.counts_per_n)
-
-
-@dataclass(frozen=True)
-class SafetyConfig:
-    stale_feedback_s: float  # a joint silent this long stops the run
-    soft_start_s: float  # torque limits ramp in from zero over this time (0: off)
-    torque_rate_limit_nm_s: float | None  # largest change of a torque per second (None: off)
-    brake_damping_nm_s_rad: np.ndarray  # per joint, beyond a soft limit
-    encoder_jump_rad: float  # a reading this far from what the velocity explains stops the run
-    encoder_jump_gap_s: float  # ... when it follows a gap in the feedback no longer than this
-    frozen_feedback_ticks: int  # feedback unchanged this long while torque moves stops the run (0: off)
-    overrun_limit: int  # stop after this many overruns (0: off)
-    overrun_grace_s: float  # overruns before this run time do not count (start-up)
-    stop_duration_s: float  # how long joints with stop = "damping" are damped before torque goes off
 
 
 @dataclass(frozen=True)
@@ -319,18 +311,7 @@ def parse_config(raw: dict, source: Path) -> Config:
         raise tt.error("kind", f"{tkind!r} needs task-space kinematics, which model {plant.model!r} does not have")
     trajectory = TRAJECTORIES[tkind].parse(tt, n if space == "joint" else ctx.model.task_dims)
     tt.done()
-    st = root.table("safety") or Table({}, "safety", str(source))
-    safety = SafetyConfig(st.number("stale_feedback_s", 0.02, min=0.0, strict_min=True),
-                          st.number("soft_start_s", 0.0, min=0.0),
-                          st.number("torque_rate_limit_nm_s", None, min=0.0, strict_min=True),
-                          st.per_joint("brake_damping_nm_s_rad", n, 1.0, min=0.0),
-                          st.number("encoder_jump_rad", 0.25, min=0.0, strict_min=True),
-                          st.number("encoder_jump_gap_s", 0.02, min=0.0),
-                          st.integer("frozen_feedback_ticks", 0, min=0),
-                          st.integer("overrun_limit", 0, min=0),
-                          st.number("overrun_grace_s", 1.0, min=0.0),
-                          st.number("stop_duration_s", 0.3, min=0.0, max=5.0))
-    st.done()
+    safety = SafetyConfig.parse(root.table("safety") or Table({}, "safety", str(source)), n)
     log = _log(root.table("log") or Table({}, "log", str(source)), source)
     faults = [_fault(t, names, plant) for t in root.tables("faults")]
     root.done()
@@ -371,7 +352,7 @@ def _check_start_state(root: Table, plant: PlantConfig, joints: list[JointConfig
     cannot see."""
     for key, values, which, unit in (("q0_rad", plant.q0_rad, 0, "rad"), ("qd0_rad_s", plant.qd0_rad_s, 1, "rad/s")):
         for j, x in zip(joints, values):
-            limit = j.driver().encodable()[which] if j.protocol in PROTOCOLS else math.inf  # HSP: floats
+            limit = j.encodable()[which]
             if not math.isfinite(x) or abs(x) > limit:
                 raise root.error(f"plant.{key}", f"joint {j.name!r} would start at {x:g} {unit}, beyond what its "
                                                  f"{j.protocol} replies can carry (±{limit:g} {unit})")
@@ -404,6 +385,13 @@ def _plant(t: Table, n: int, joint_names: list[str], source: Path) -> PlantConfi
     links = []
     urdf = None
     if model == "urdf":  # the arm from its URDF: no [[plant.links]]
+        try:
+            import arm_model.urdf  # noqa: F401  (what build_model needs: Pinocchio, an optional dependency)
+        except ModuleNotFoundError as e:
+            if e.name != "pinocchio":
+                raise
+            raise t.error("model", "\"urdf\" needs Pinocchio, which is not installed: "
+                                   "pip install 'hil-motor-runtime[urdf]'") from None
         path = Path(t.string("urdf"))
         axes = t.string("task_axes", "")
         if list(axes) != sorted(set(axes)):  # the task coordinates, trajectories and logged axes follow this order

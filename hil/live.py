@@ -28,13 +28,14 @@ import logging
 import threading
 import time
 
+from hil.errors import InputError
 from hil.log import (EVENTS_SCHEMA, REFERENCE_KEYS, TICK_TOPIC, encode, event_payload, tick_message, tick_payloads,
                      tick_schema)
 
 INSTALL_HINT = "pip install '.[live]'"
 
 
-class LiveViewError(OSError):
+class LiveViewError(InputError, OSError):
     """The live view could not start (its package missing, its port taken); ``str()`` is
     one line. ``hil`` exits 2, as for a log path it cannot write."""
 

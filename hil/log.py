@@ -46,6 +46,7 @@ import orjson
 from mcap.writer import CompressionType, Writer
 
 from hil.columns import BLOCK_TICKS, ColumnBuffer
+from hil.errors import LogLost
 from hil.columns import MEDIA_TYPE as COLUMNS_MEDIA_TYPE
 from hil.columns import NAME as COLUMNS_NAME
 
@@ -129,7 +130,7 @@ def encode(payload: dict) -> bytes:
     return orjson.dumps(payload, option=_OPT)
 
 
-class LogWriterError(OSError):
+class LogWriterError(LogLost, OSError):
     """Writing the log failed, or its writer process died; ``str()`` says why and names the file."""
 
 

@@ -31,11 +31,12 @@ from mcap.records import Attachment, Channel, Chunk, Message, Metadata
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from hil.columns import MEDIA_TYPE as COLUMNS_MEDIA_TYPE
+from hil.errors import InputError
 from hil.columns import unpack
 from hil.log import TICK_TOPIC
 
 
-class LogError(Exception):
+class LogError(InputError):
     """The log cannot be read; ``str()`` names the file and the problem, on one line."""
 
 

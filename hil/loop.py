@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from hil.arm import ArmIO
 from hil.clock import Clock
 from hil.controllers.base import Controller
+from hil.errors import RunStopped
 from hil.log import McapLog
 from hil.safety import SafetyLayer, SafetyStop
 from hil.trajectories import Trajectory
@@ -19,7 +20,7 @@ class LoopResult:
     stop_reason: str = "completed"
 
 
-class ControllerFault(Exception):
+class ControllerFault(RunStopped):
     """The controller raised or produced a non-finite torque; the loop stopped safely."""
 
 

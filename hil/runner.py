@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import can
-import numpy as np
 import serial
 import orjson
 from mcap.reader import make_reader
@@ -26,6 +25,7 @@ from firmware_bridge.joint_bus import JointBus
 from firmware_bridge.transport import open_can_bus
 from hil.arm import ArmIO
 from hil.clock import LockstepClock, RealtimeClock, measure_floor
+from hil.errors import InputError, RunStopped
 from firmware_bridge.serial_board import SerialBoardLink
 from hil.config import SERIAL_BOARD, Config, ConfigError
 from hil.log import TICK_TOPIC, LogWriterError, McapLog
@@ -40,11 +40,11 @@ from sim_plant.sensors import SimForceSensor
 from sim_plant.server import PlantServer
 
 
-class RunError(Exception):
+class RunError(RunStopped):
     """The run could not start or stopped on a fault; ``str()`` is one line."""
 
 
-class LogPathError(OSError):
+class LogPathError(InputError, OSError):
     """The log cannot be written where asked (it exists, it is a directory); bad input."""
 
 
@@ -314,22 +314,7 @@ def _read_feedback(links, slots, wait, timeout_s: float) -> list:
 
 
 def safety_layer(cfg: Config) -> SafetyLayer:
-    j, sc = cfg.joints, cfg.safety
-    column = lambda key: np.array([getattr(x, key) for x in j])  # noqa: E731
-    return SafetyLayer(cfg.joint_names, SafetyLimits(
-        cfg.torque_limits_nm, column("position_min_rad"), column("position_max_rad"), column("soft_min_rad"),
-        column("soft_max_rad"), column("velocity_max_rad_s"), sc.brake_damping_nm_s_rad,
-        max(1, math.ceil(sc.stale_feedback_s * cfg.loop.rate_hz)), cfg.loop.period_s, sc.soft_start_s,
-        sc.torque_rate_limit_nm_s, sc.encoder_jump_rad, sc.frozen_feedback_ticks, sc.overrun_limit,
-        sc.overrun_grace_s, sc.encoder_jump_gap_s, cfg.controller_context.feedback_period_ticks,
-        column("soft_k_position"), column("soft_k_velocity"), *_encodable(cfg)))
-
-
-def _encodable(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
-    """(|position| [rad], |velocity| [rad/s]) each joint's replies can carry; inf where floats do."""
-    serial = {b.name for b in cfg.buses if b.interface == SERIAL_BOARD}
-    ranges = [(math.inf, math.inf) if j.bus in serial else j.driver().encodable() for j in cfg.joints]
-    return np.array([p for p, _ in ranges], dtype=float), np.array([v for _, v in ranges], dtype=float)
+    return SafetyLayer(cfg.joint_names, SafetyLimits.from_config(cfg))
 
 
 def _true_parameters(cfg: Config) -> dict[str, str]:

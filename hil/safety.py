@@ -38,15 +38,50 @@ or cannot be mirrored bit for bit (a tie with a clamp bound, a non-float64 array
 """
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from hil.errors import RunStopped
 from hil.signals import JointState
+from hil.table import Table
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """The ``[safety]`` section: the run-wide settings of the checks below."""
+
+    stale_feedback_s: float  # a joint silent this long stops the run
+    soft_start_s: float  # torque limits ramp in from zero over this time (0: off)
+    torque_rate_limit_nm_s: float | None  # largest change of a torque per second (None: off)
+    brake_damping_nm_s_rad: np.ndarray  # per joint, beyond a soft limit
+    encoder_jump_rad: float  # a reading this far from what the velocity explains stops the run
+    encoder_jump_gap_s: float  # ... when it follows a gap in the feedback no longer than this
+    frozen_feedback_ticks: int  # feedback unchanged this long while torque moves stops the run (0: off)
+    overrun_limit: int  # stop after this many overruns (0: off)
+    overrun_grace_s: float  # overruns before this run time do not count (start-up)
+    stop_duration_s: float  # how long joints with stop = "damping" are damped before torque goes off
+
+    @classmethod
+    def parse(cls, t: Table, n: int) -> SafetyConfig:
+        """Validate ``[safety]`` for ``n`` joints (its defaults are the README's)."""
+        cfg = cls(stale_feedback_s=t.number("stale_feedback_s", 0.02, min=0.0, strict_min=True),
+                  soft_start_s=t.number("soft_start_s", 0.0, min=0.0),
+                  torque_rate_limit_nm_s=t.number("torque_rate_limit_nm_s", None, min=0.0, strict_min=True),
+                  brake_damping_nm_s_rad=t.per_joint("brake_damping_nm_s_rad", n, 1.0, min=0.0),
+                  encoder_jump_rad=t.number("encoder_jump_rad", 0.25, min=0.0, strict_min=True),
+                  encoder_jump_gap_s=t.number("encoder_jump_gap_s", 0.02, min=0.0),
+                  frozen_feedback_ticks=t.integer("frozen_feedback_ticks", 0, min=0),
+                  overrun_limit=t.integer("overrun_limit", 0, min=0),
+                  overrun_grace_s=t.number("overrun_grace_s", 1.0, min=0.0),
+                  stop_duration_s=t.number("stop_duration_s", 0.3, min=0.0, max=5.0))
+        t.done()
+        return cfg
+
+
+@dataclass(frozen=True, kw_only=True)
 class SafetyLimits:
     """Per-joint arrays in joint order; ``inf`` (or 0 for the counts) disables a check."""
 
@@ -75,13 +110,33 @@ class SafetyLimits:
     encodable_rad_s: np.ndarray | None = None
 
     @classmethod
+    def from_config(cls, cfg) -> SafetyLimits:
+        """The limits a validated run config (:class:`hil.config.Config`) sets: its ``[safety]``
+        section, each joint's limits and the range its replies can carry, the loop's period."""
+        joints, sc = cfg.joints, cfg.safety
+        column = lambda key: np.array([getattr(j, key) for j in joints], dtype=float)  # noqa: E731
+        encodable = np.array([j.encodable() for j in joints], dtype=float).reshape(len(joints), 2)
+        return cls(torque_nm=cfg.torque_limits_nm, position_min_rad=column("position_min_rad"),
+                   position_max_rad=column("position_max_rad"), soft_min_rad=column("soft_min_rad"),
+                   soft_max_rad=column("soft_max_rad"), velocity_max_rad_s=column("velocity_max_rad_s"),
+                   brake_damping_nm_s_rad=sc.brake_damping_nm_s_rad,
+                   max_stale_ticks=max(1, math.ceil(sc.stale_feedback_s * cfg.loop.rate_hz)),
+                   dt_s=cfg.loop.period_s, soft_start_s=sc.soft_start_s,
+                   torque_rate_limit_nm_s=sc.torque_rate_limit_nm_s, encoder_jump_rad=sc.encoder_jump_rad,
+                   frozen_feedback_ticks=sc.frozen_feedback_ticks, overrun_limit=sc.overrun_limit,
+                   overrun_grace_s=sc.overrun_grace_s, encoder_jump_gap_s=sc.encoder_jump_gap_s,
+                   feedback_period_ticks=cfg.controller_context.feedback_period_ticks,
+                   soft_k_position=column("soft_k_position"), soft_k_velocity=column("soft_k_velocity"),
+                   encodable_rad=encodable[:, 0], encodable_rad_s=encodable[:, 1])
+
+    @classmethod
     def simple(cls, torque_nm, max_stale_ticks: int, **kw) -> "SafetyLimits":
         """Torque limits and staleness only; everything else as given in ``kw`` or off."""
         n = len(torque_nm)
         inf = np.full(n, np.inf)
         base = dict(position_min_rad=-inf, position_max_rad=inf, soft_min_rad=-inf, soft_max_rad=inf,
                     velocity_max_rad_s=inf, brake_damping_nm_s_rad=np.zeros(n))
-        return cls(np.asarray(torque_nm, dtype=float), max_stale_ticks=max_stale_ticks, **{**base, **kw})
+        return cls(torque_nm=np.asarray(torque_nm, dtype=float), max_stale_ticks=max_stale_ticks, **{**base, **kw})
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,7 +155,7 @@ _BIG = sys.float_info.max  # an infinite limit in the fast check: finite reading
 _INF = float("inf")
 
 
-class SafetyStop(Exception):
+class SafetyStop(RunStopped):
     """The safety layer stopped the run; ``str()`` says why, in one line."""
 
 

@@ -6,10 +6,12 @@ from typing import Any
 
 import numpy as np
 
+from hil.errors import InputError
+
 REQUIRED = object()
 
 
-class ConfigError(Exception):
+class ConfigError(InputError):
     """A config problem; ``str()`` is the one line shown to the user."""
 
 

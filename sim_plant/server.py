@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from arm_model.base import ArmModel
 from sim_plant.drivers.base import SimDriver
-from sim_plant.dynamics.base import ArmModel
 from sim_plant.environment import Wall
 from sim_plant.faults import FaultInjector, crash_process
 from sim_plant.hsp_board import SimHspBoard

@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim_plant.dynamics import Link, OneLink, TwoLink
+from arm_model import Link
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"

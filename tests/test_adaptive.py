@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pytest
 
+from arm_model import Link, OneLink, TwoLink
 from hil.analysis import analyze, read_log
 from hil.config import load_config
 from hil.controllers import CONTROLLERS, ControllerContext
@@ -11,7 +12,6 @@ from hil.runner import run
 from hil.signals import JointState
 from hil.table import Table
 from hil.trajectories import OneMinusCos
-from sim_plant.dynamics import Link, OneLink, TwoLink
 
 from conftest import CONFIGS
 
@@ -250,7 +250,6 @@ def test_operational_space_V_is_non_increasing_on_a_matched_model(links):
     from hil.trajectories import Circle
     arm = TwoLink(links, 9.81)
     traj = Circle(np.array([0.20, -0.30]), 0.08, 0.25, 0.0)
-    ctx = ControllerContext(2, 1e-4, np.full(2, np.inf), arm)
     keys = {"lambda": 5.0, "kd": 20.0, "gamma": [0.05] * 4 + [5.0] * 4}
 
     def V_at(dt):

@@ -10,7 +10,7 @@ from hil.analysis import analyze, read_log, settling_time
 from hil.config import load_config
 from hil.runner import run
 
-from conftest import CONFIGS, ROOT, tick_bytes
+from conftest import CONFIGS, tick_bytes
 
 
 # Realtime tests share a loaded CI machine with the simulated plant; the stale-feedback
@@ -151,7 +151,6 @@ def test_scan_names_a_silent_driver(tmp_path, monkeypatch):
 @pytest.mark.parametrize("config", ["two_link_hybrid.toml", "two_link_sim.toml", "paper/fig14_pid_mrac.toml"])
 def test_a_run_is_reproduced_from_its_log_alone(tmp_path, config):
     """hil config LOG writes the stored config; running it gives byte-identical states and commands."""
-    from mcap.reader import make_reader
     first = tmp_path / "first.mcap"
     r = _hil("run", str(CONFIGS / config), "--duration", "0.5", "--out", str(first),
              "--set", f"log.path='{tmp_path / 'named.mcap'}'", cwd=tmp_path)
@@ -288,3 +287,48 @@ def test_ctrl_c_while_the_command_loads_is_one_line_and_130(tmp_path):
     r = subprocess.run([sys.executable, "-c", INTERRUPTED_IMPORT], capture_output=True, text=True, cwd=tmp_path,
                        timeout=60)
     assert (r.returncode, r.stderr) == (130, "hil: interrupted\n")
+
+
+def _failures():
+    """One instance of every kind of failure a command can end on, and its exit status."""
+    import can
+    from firmware_bridge.link import BusFault
+    from firmware_bridge.transport import BusOpenError
+    from hil.analysis import LogError
+    from hil.arm import DriverTimeout
+    from hil.config import ConfigError
+    from hil.live import LiveViewError
+    from hil.log import LogWriterError
+    from hil.loop import ControllerFault
+    from hil.plots import PlotError
+    from hil.runner import LogPathError, RunError
+    from hil.safety import SafetyStop
+    return [(ConfigError("c.toml: loop.rate_hz: must be > 0"), 2, "c.toml: loop.rate_hz: must be > 0"),
+            (LogError("r.mcap: not an MCAP file"), 2, "r.mcap: not an MCAP file"),
+            (PlotError("--plot needs matplotlib"), 2, "--plot needs matplotlib"),
+            (LogPathError("runs/a.mcap: exists"), 2, "runs/a.mcap: exists"),
+            (LiveViewError("127.0.0.1:8765 in use"), 2, "127.0.0.1:8765 in use"),
+            (BusOpenError("can0: no such device"), 2, "can0: no such device"),
+            (SafetyStop("safety stop at t = 1 s: x"), 1, "safety stop at t = 1 s: x; drivers stopped"),
+            (DriverTimeout("no answer from elbow"), 1, "no answer from elbow; drivers stopped"),
+            (ControllerFault("controller raised"), 1, "controller raised; drivers stopped"),
+            (RunError("loop.cpu: CPU 5 is not available"), 1, "loop.cpu: CPU 5 is not available; drivers stopped"),
+            (BusFault("bus can0: bus-off"), 1, "bus can0: bus-off; drivers stopped"),
+            (can.CanError("tx buffer full"), 1, "CAN bus error: tx buffer full; stop frames sent where the bus allowed"),
+            (LogWriterError("writing r.mcap failed"), 3, "writing r.mcap failed; drivers stopped"),
+            (BrokenPipeError(), 1, None),
+            (PermissionError(13, "Permission denied"), 2, "[Errno 13] Permission denied")]
+
+
+@pytest.mark.parametrize("error, status, line", _failures(), ids=lambda x: type(x).__name__ if isinstance(x, Exception) else None)
+def test_every_kind_of_failure_has_its_exit_status_and_one_line(error, status, line):
+    from hil.cli import exit_status
+    assert exit_status(error) == (status, line)
+
+
+def test_a_bug_is_not_dressed_up_as_a_failure():
+    from hil.cli import exit_status
+    from hil.errors import HilError
+    assert exit_status(ZeroDivisionError("division by zero")) is None
+    own = [e for e, _, _ in _failures() if type(e).__module__.startswith("hil.")]
+    assert len(own) == 10 and all(isinstance(e, HilError) for e in own)  # the runtime's own share one root

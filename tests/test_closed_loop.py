@@ -1,5 +1,4 @@
 """Closed loop through the bus: settling, determinism, log contents, timing semantics."""
-import math
 
 import numpy as np
 import orjson

@@ -5,9 +5,9 @@ import can
 import numpy as np
 import pytest
 
+from arm_model import Link, OneLink, TwoLink
 from firmware_bridge.protocols.mit import MOTOR_MODELS
 from sim_plant.drivers.mit import SimMitDriver
-from sim_plant.dynamics import Link, OneLink, TwoLink
 from sim_plant.server import Payload, PlantServer
 
 

@@ -34,9 +34,9 @@ def test_wall_pushes_never_pulls_and_rubs_against_sliding():
 
 def _plant_with_wall(wall, q0, qd0):
     import can
+    from arm_model import Link, TwoLink
     from firmware_bridge.protocols.mit import MOTOR_MODELS
     from sim_plant.drivers.mit import SimMitDriver
-    from sim_plant.dynamics import Link, TwoLink
     from sim_plant.sensors import SimForceSensor
     from sim_plant.server import PlantServer
     arm = TwoLink([Link(1.0, 0.30, 0.15, 0.0, 0.0075), Link(0.8, 0.25, 0.12, 0.08, 0.0042)], 0.0)

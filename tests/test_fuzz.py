@@ -16,13 +16,11 @@ import struct
 import sys
 import uuid
 
-import can
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from firmware_bridge import serial_protocol as hsp
-from firmware_bridge.joint_bus import JointBus
 from firmware_bridge.protocols.base import Feedback
 from firmware_bridge.protocols.damiao import DamiaoDriver, pack_dm_reply
 from firmware_bridge.protocols.force_sensor import ForceSensor, pack_reading

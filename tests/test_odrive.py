@@ -2,7 +2,6 @@
 simulated axis (cyclic feedback, watchdog, errors) and a closed loop through it."""
 import math
 import struct
-from pathlib import Path
 
 import can
 import cantools
@@ -11,7 +10,7 @@ import pytest
 from firmware_bridge.protocols import NO_STATE
 from firmware_bridge.protocols.odrive import ODriveDriver, ODriveParams, error_names, pack_heartbeat
 from hil.config import ConfigError, load_config
-from hil.runner import RunError, run
+from hil.runner import run
 from hil.safety import SafetyStop
 from sim_plant.drivers.odrive import SimODriveDriver
 

@@ -7,13 +7,13 @@ import can
 import numpy as np
 import pytest
 
+from arm_model import Link, OneLink, TwoLink
 from firmware_bridge.protocols.mit import MOTOR_MODELS, MitCommand
 from firmware_bridge.protocols.odrive import CLOSED_LOOP_CONTROL, IDLE, TORQUE_CONTROL, VELOCITY_CONTROL, ODriveParams
 from sim_plant.drivers.damiao import SimDamiaoDriver
 from sim_plant.drivers.hsp import SimHspJoint
 from sim_plant.drivers.mit import SimMitDriver
 from sim_plant.drivers.odrive import SimODriveDriver
-from sim_plant.dynamics import Link, OneLink, TwoLink
 from sim_plant.server import Payload, PlantServer
 
 URDF = Path(__file__).resolve().parents[1] / "configs" / "urdf"
@@ -30,7 +30,7 @@ def _arms():
     arms = {"two_link": (TwoLink(_lossy_links(), 9.81), [-1.2, 0.4]),
             "one_link": (OneLink(_lossy_links()[:1], 9.81), [-1.0])}
     try:
-        from sim_plant.dynamics.urdf import UrdfArm
+        from arm_model.urdf import UrdfArm
     except ImportError:  # pinocchio missing: the closed-form arms still run
         return arms
     arms["arm6"] = (UrdfArm.from_urdf(URDF / "arm6.urdf", ARM6_JOINTS, 9.81, coulomb=0.05, task_axes="xyz"),

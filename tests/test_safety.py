@@ -4,7 +4,6 @@ it is exceeded, damping stops damp in the driver (MIT kd, ODrive velocity loop) 
 fall back to zero torque where the driver cannot, the overrun policy, no false
 positives of the encoder checks on the shipped configs, and the encoder-jump check
 across missed replies."""
-import math
 import re
 import tomllib
 
@@ -154,9 +153,10 @@ def test_spring_damper_soft_limit_holds_the_joint_without_switching(tmp_path):
 
 def test_spring_damper_bounds_by_hand():
     n = 2
-    lim = SafetyLimits(np.full(n, 10.0), np.full(n, -2.0), np.full(n, 2.0), np.full(n, -1.0), np.full(n, 1.0),
-                       np.full(n, 4.0), np.full(n, 2.0), 5, soft_k_position=np.array([10.0, 0.0]),
-                       soft_k_velocity=np.array([0.5, 0.0]))
+    lim = SafetyLimits.simple(np.full(n, 10.0), 5, position_min_rad=np.full(n, -2.0), position_max_rad=np.full(n, 2.0),
+                              soft_min_rad=np.full(n, -1.0), soft_max_rad=np.full(n, 1.0),
+                              velocity_max_rad_s=np.full(n, 4.0), brake_damping_nm_s_rad=np.full(n, 2.0),
+                              soft_k_position=np.array([10.0, 0.0]), soft_k_velocity=np.array([0.5, 0.0]))
     s = SafetyLayer(["a", "b"], lim)
     # a at 0.9 rad moving out at 2 rad/s: v_max = 10 x 0.1 = 1 rad/s, so tau <= -0.5 (2 - 1) = -0.5
     cmd = s.apply(np.array([3.0, 3.0]), state=_state([0.9, 0.9], [2.0, 2.0]))
@@ -187,8 +187,9 @@ def test_the_soft_limit_wins_over_the_torque_rate_limit(spring):
     out was still sent +1 N·m outward because the rate limit came after the bound."""
     n = 2
     kw = dict(soft_k_position=np.array([10.0, 0.0]), soft_k_velocity=np.array([0.5, 0.0])) if spring else {}
-    lim = SafetyLimits(np.full(n, 10.0), np.full(n, -2.0), np.full(n, 2.0), np.full(n, -1.0), np.full(n, 1.0),
-                       np.full(n, np.inf), np.full(n, 0.5), 5, torque_rate_limit_nm_s=1000.0, **kw)
+    lim = SafetyLimits.simple(np.full(n, 10.0), 5, position_min_rad=np.full(n, -2.0), position_max_rad=np.full(n, 2.0),
+                              soft_min_rad=np.full(n, -1.0), soft_max_rad=np.full(n, 1.0),
+                              brake_damping_nm_s_rad=np.full(n, 0.5), torque_rate_limit_nm_s=1000.0, **kw)
     s = SafetyLayer(["a", "b"], lim)
     for _ in range(5):  # ramp up to +5 N·m inside the limits, 1 N·m a tick
         s.apply(np.array([5.0, 0.0]), state=_state([0.0, 0.0], [0.0, 0.0]))
@@ -218,7 +219,7 @@ def _layer(**kw):
                soft_min_rad=np.full(n, -1.0), soft_max_rad=np.full(n, 1.0),
                velocity_max_rad_s=np.full(n, np.inf), brake_damping_nm_s_rad=np.full(n, 2.0))
     lim.update(kw)
-    return SafetyLayer(["a", "b"], SafetyLimits(np.full(n, 10.0), max_stale_ticks=5, **lim))
+    return SafetyLayer(["a", "b"], SafetyLimits(torque_nm=np.full(n, 10.0), max_stale_ticks=5, **lim))
 
 
 def _state(q, qd, age=(0, 0)):

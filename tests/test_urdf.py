@@ -1,4 +1,4 @@
-"""UrdfArm (sim_plant.dynamics.urdf): Pinocchio dynamics of configs/urdf/*.urdf."""
+"""UrdfArm (arm_model.urdf): Pinocchio dynamics of configs/urdf/*.urdf."""
 import math
 import tomllib
 from pathlib import Path
@@ -8,8 +8,8 @@ import pytest
 
 pin = pytest.importorskip("pinocchio")
 
-from sim_plant.dynamics import Link, TwoLink  # noqa: E402
-from sim_plant.dynamics.urdf import UrdfArm  # noqa: E402
+from arm_model import Link, TwoLink  # noqa: E402
+from arm_model.urdf import UrdfArm  # noqa: E402
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 URDF = CONFIGS / "urdf"

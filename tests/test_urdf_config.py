@@ -253,7 +253,7 @@ def _arm6_redundant_law(dt, **keys):
     from hil.controllers import ControllerContext
     from hil.controllers.operational_space import OperationalSpace
     from hil.table import Table
-    from sim_plant.dynamics.urdf import UrdfArm
+    from arm_model.urdf import UrdfArm
     arm = UrdfArm.from_urdf(CONFIGS / "urdf" / "arm6.urdf", load_config(ARM6_OS).joint_names, 9.81,
                             viscous=0.0, coulomb=0.0, task_axes="xyz")
     keys = {"lambda": 6.0, "kd": 20.0, "gamma": 0.001, "a_hat0": arm.parameters().tolist(),
@@ -336,7 +336,7 @@ def _arm7_closed_loop(kind: str, keys: dict, T: float = 4.0, dt: float = 1e-3):
     from hil.signals import JointState
     from hil.table import Table
     from hil.trajectories import Circle, OneMinusCos
-    from sim_plant.dynamics.urdf import UrdfArm
+    from arm_model.urdf import UrdfArm
     arm = UrdfArm.from_urdf(CONFIGS.parent / "tests" / "vectors" / "arm7.urdf", [f"joint{i}" for i in range(1, 8)],
                             9.81, viscous=0.0, coulomb=0.0, task_axes="xyz")
     q0 = np.array([0.0, 0.4, 0.0, -0.8, 0.0, 0.6, 0.0])
@@ -361,7 +361,7 @@ def _arm7_closed_loop(kind: str, keys: dict, T: float = 4.0, dt: float = 1e-3):
 
 
 def _arm7_keys(kind: str) -> dict:
-    from sim_plant.dynamics.urdf import UrdfArm
+    from arm_model.urdf import UrdfArm
     arm = UrdfArm.from_urdf(CONFIGS.parent / "tests" / "vectors" / "arm7.urdf", [f"joint{i}" for i in range(1, 8)],
                             9.81, viscous=0.0, coulomb=0.0)
     a = arm.parameters()

@@ -1,7 +1,7 @@
 <?xml version="1.0"?>
 <!--
   The planar two-link arm of configs/two_link_sim.toml ([[plant.links]]) as a URDF,
-  matching sim_plant.dynamics.TwoLink exactly:
+  matching arm_model.TwoLink exactly:
 
   * world z is up and the arm moves in the x-z plane; both joints turn about -y, so
     q = 0 points a link along +x and a positive angle raises it toward +z

@@ -26,7 +26,7 @@ class ControllerContext:
     n: int  # joints
     dt_s: float  # loop period
     torque_limit_nm: np.ndarray  # per joint, as the safety layer enforces it
-    model: Any = None  # the nominal arm model (sim_plant.dynamics.ArmModel)
+    model: Any = None  # the nominal arm model (arm_model.ArmModel)
     force_sensors: int = 0  # force sensors configured; JointState.force_n holds 3 values per sensor
     payload_kg: float = 0.0  # the payload the config attaches at the tip ([plant.payload] mass; 0: none)
     feedback_period_ticks: np.ndarray | None = None  # per joint, ticks between fresh readings (None: every tick)

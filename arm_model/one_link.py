@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from sim_plant.dynamics.base import ArmModel, Link
+from arm_model.base import ArmModel, Link
 
 
 class OneLink(ArmModel):

@@ -58,7 +58,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from sim_plant.dynamics.base import ArmModel
+from arm_model.base import ArmModel
 
 #: Pinocchio's order of a body's inertial parameters (Inertia.toDynamicParameters)
 INERTIAL_PARAMETERS = ("m", "mx", "my", "mz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
