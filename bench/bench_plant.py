@@ -3,7 +3,7 @@
     python bench/bench_plant.py                                  # two_link_sim.toml, arm6_pid_mrac.toml
     python bench/bench_plant.py configs/two_link_urdf.toml --ticks 5000
 
-For each config it builds the plant as a run does (hil.runner.build_plant, on
+For each config it builds the plant as a run does (sim_plant.attach.build_plant, on
 ``inproc`` buses), puts its drivers in motor mode and times 3000 ticks twice:
 
 * ``advance_to``: the integration alone, the drivers holding MIT kp/kd commands
@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from firmware_bridge.protocols.mit import ENTER_MOTOR_MODE, MitCommand, pack_command  # noqa: E402
 from hil.config import load_config  # noqa: E402
-from hil.runner import build_plant  # noqa: E402
+from sim_plant.attach import build_plant  # noqa: E402
 
 
 def _plant(cfg, fast: bool, tag: str):

@@ -164,7 +164,7 @@ def cmd_sim(args) -> int:
     import os
     import threading
 
-    from hil.runner import build_plant
+    from sim_plant.attach import build_plant
     from sim_plant.process import serve_on_pty
 
     cfg = load_config(args.config, args.set)

@@ -31,9 +31,6 @@ from hil.plugins import load_plugin, registered
 from hil.safety import SafetyConfig
 from hil.table import ConfigError, Table
 from hil.trajectories import TRAJECTORIES, Trajectory
-from sim_plant.environment import Wall
-from sim_plant.faults import CORRUPT_MODES, FAULT_KINDS, Fault
-from sim_plant.server import Payload
 
 CLOCKS = ("lockstep", "realtime")
 MAX_CONFIG_BYTES = 1 << 20  # a config is text a person wrote; anything larger is a wrong file
@@ -79,13 +76,13 @@ class PlantConfig:
     process: bool  # the simulated plant in its own process behind an SLCAN pty (realtime only)
     gravity: float  # m/s², along -y of the arm's plane; 0 for a horizontal arm
     links: list[Link]
-    payload: Payload | None
+    payload: Any  # sim_plant.server.Payload, or None
     q0_rad: np.ndarray
     qd0_rad_s: np.ndarray
     max_step_s: float
     feedback_delay_s: float
     coulomb_velocity_rad_s: float
-    walls: list[Wall]
+    walls: list  # of sim_plant.environment.Wall
 
     urdf: UrdfSpec | None = None  # model = "urdf"
 
@@ -173,7 +170,7 @@ class Config:
     safety: SafetyConfig
     log: LogConfig
     resolved: dict  # every key as used, defaults filled in; stored in the log
-    faults: list[Fault]  # [[faults]]: injected by the simulated plant (slow_controller: by the runner)
+    faults: list  # [[faults]] as sim_plant.faults.Fault: injected by the simulated plant (slow_controller: by the runner)
 
     @property
     def joint_names(self) -> list[str]:
@@ -419,6 +416,8 @@ def _plant(t: Table, n: int, joint_names: list[str], source: Path) -> PlantConfi
     payload = None
     pt = t.table("payload")
     if pt is not None:
+        from sim_plant.server import Payload  # the simulator's records: loaded only when a config has them
+
         payload = Payload(pt.number("mass", min=0.0, strict_min=True), pt.number("at_s", 0.0, min=0.0),
                           pt.number("release_s", None, min=0.0))
         if payload.release_s is not None and payload.release_s <= payload.at_s:
@@ -433,6 +432,8 @@ def _plant(t: Table, n: int, joint_names: list[str], source: Path) -> PlantConfi
         normal = wt.per_joint("normal", dims, each="task axis")
         if not np.linalg.norm(normal) > 0:
             raise wt.error("normal", "must not be the zero vector")
+        from sim_plant.environment import Wall
+
         walls.append(Wall(wt.per_joint("point_m", dims, each="task axis"), normal,
                           wt.number("stiffness_n_m", min=0.0, strict_min=True),
                           wt.number("damping_n_s_m", 0.0, min=0.0), wt.number("friction", 0.0, min=0.0)))
@@ -669,7 +670,10 @@ _FAULT_KEYS = {"drop_replies": ("rate",), "delay_replies": ("delay_s",), "corrup
                "encoder_jump": ("jump_rad",), "driver_fault": ("code",), "slow_controller": ("extra_s",)}
 
 
-def _fault(t: Table, joint_names: list[str], plant: PlantConfig) -> Fault:
+def _fault(t: Table, joint_names: list[str], plant: PlantConfig):
+    """One ``[[faults]]`` entry, as a :class:`sim_plant.faults.Fault`."""
+    from sim_plant.faults import CORRUPT_MODES, FAULT_KINDS, Fault  # only a config with [[faults]] loads them
+
     kind = t.string("kind", choices=FAULT_KINDS)
     if kind != "slow_controller" and not plant.simulated:
         raise t.error("kind", f"{kind!r} is injected by the simulated plant; this plant is real ([plant] simulated = false)")

@@ -32,12 +32,6 @@ from hil.log import TICK_TOPIC, LogWriterError, McapLog
 from hil.log_writer import RingLog
 from hil.loop import LoopResult, run_loop
 from hil.safety import SafetyLayer, SafetyLimits
-from sim_plant.drivers import SIM_DRIVERS
-from sim_plant.faults import FaultInjector
-from sim_plant.hsp_board import HspDevicePort, SimHspBoard
-from sim_plant.process import PlantProcess
-from sim_plant.sensors import SimForceSensor
-from sim_plant.server import PlantServer
 
 
 class RunError(RunStopped):
@@ -345,41 +339,28 @@ def _open_wire(cfg: Config, stack: contextlib.ExitStack):
     """The host's links, one per bus, and, when simulated, the plant behind them:
     (links, in-process plant or None, plant process or None); ``stack`` closes everything.
     A serial board's link still needs its :meth:`connect` (the handshake) before use."""
-    plant = plant_process = None
-    kinds = ["hsp" if b.interface == SERIAL_BOARD else "can" for b in cfg.buses]
-    device_ends = [None] * len(cfg.buses)  # in-process plant: the device side of each bus
-    if cfg.plant.process:
-        plant_process = PlantProcess(lambda device_buses: build_plant(cfg, device_buses), kinds)
-        stack.callback(plant_process.close)
-        channels = plant_process.ports
-    else:
-        channels = [b.channel for b in cfg.buses]
-        if cfg.plant.simulated:
-            for k, b in enumerate(cfg.buses):
-                if kinds[k] == "hsp":  # the board behind a pty, as a USB-serial board looks to the host
-                    master, slave = os.openpty()
-                    stack.callback(os.close, master)
-                    stack.callback(os.close, slave)
-                    channels[k], device_ends[k] = os.ttyname(slave), HspDevicePort(master, peer_fd=slave)
-                else:
-                    device_ends[k] = open_can_bus(b.interface, b.channel, b.bitrate)
-                    stack.callback(device_ends[k].shutdown)
+    sim = None
+    channels = [b.channel for b in cfg.buses]
+    if cfg.plant.simulated:
+        from sim_plant.attach import attach  # only a simulated run loads the simulator
+
+        sim = attach(cfg, stack)
+        channels = sim.channels
+    process = sim.process if sim is not None else None
     links = []
-    for b, kind, channel in zip(cfg.buses, kinds, channels):
+    for b, channel in zip(cfg.buses, channels):
         joints = [j for j in cfg.joints if j.bus == b.name]
-        if kind == "hsp":
+        if b.interface == SERIAL_BOARD:
             link = SerialBoardLink(channel, b.bitrate, len(joints), b.name)
             stack.callback(_close_quietly, link.close)
         else:
-            interface = "slcan" if plant_process is not None else b.interface
-            bus = open_can_bus(interface, channel, b.bitrate, **({"sleep_after_open": 0} if plant_process else {}))
+            interface = sim.host_interface if sim is not None and sim.host_interface else b.interface
+            bus = open_can_bus(interface, channel, b.bitrate, **({"sleep_after_open": 0} if process else {}))
             stack.callback(_close_quietly, bus.shutdown)
             link = JointBus(bus, [j.driver() for j in joints], [s.device() for s in cfg.sensors if s.bus == b.name],
                             b.name)
         links.append(link)
-    if cfg.plant.simulated and not cfg.plant.process:
-        plant = build_plant(cfg, device_ends)
-    return links, plant, plant_process
+    return links, sim.plant() if sim is not None else None, process
 
 
 class SlowController:
@@ -456,30 +437,11 @@ def _start_thread(stack: contextlib.ExitStack, stop: threading.Event, target, *a
     stack.callback(stop.set)
 
 
-def _forward_events(plant_process: PlantProcess, world_event, stop: threading.Event) -> None:
+def _forward_events(plant_process, world_event, stop: threading.Event) -> None:
+    """The plant process's (:class:`sim_plant.process.PlantProcess`) world events, into the run's log."""
     while not stop.is_set():
         for event in plant_process.drain_events(0.05):
             world_event(*event)
-
-
-def build_plant(cfg: Config, plant_buses: list) -> PlantServer:
-    """The simulated arm and its drivers, sensors and boards, answering on ``plant_buses``
-    (the device ends of the configured buses, in config order)."""
-    model = cfg.plant.build_model()  # its own instance: the plant may run in another thread
-    drivers = [SIM_DRIVERS[j.protocol].from_params(j.can_id, j.params, j.command_timeout_s) for j in cfg.joints]
-    sensors = [SimForceSensor(s.can_id, s.reply_id, s.counts_per_n) for s in cfg.sensors]
-    names = [b.name for b in cfg.buses]
-    bus_of = [names.index(j.bus) for j in cfg.joints] + [names.index(s.bus) for s in cfg.sensors]
-    boards = {}
-    for k, b in enumerate(cfg.buses):
-        if b.interface == SERIAL_BOARD:
-            on = [i for i, j in enumerate(cfg.joints) if j.bus == b.name]
-            boards[k] = SimHspBoard([drivers[i] for i in on], on, min(cfg.joints[i].command_timeout_s for i in on),
-                                    name=f"sim-{b.name}")
-    p = cfg.plant
-    return PlantServer(model, drivers, plant_buses, p.q0_rad, p.qd0_rad_s, p.max_step_s, p.feedback_delay_s,
-                       p.payload, walls=p.walls, sensors=sensors, bus_of=bus_of, boards=boards,
-                       faults=FaultInjector(cfg.faults))
 
 
 @contextlib.contextmanager

@@ -133,12 +133,8 @@ def test_closed_loop_on_a_simulated_odrive_holds_the_set_point(tmp_path):
     assert abs(m["joints"][0]["final_error_rad"]) < 0.01
 
 
-def test_an_odrive_error_mid_run_stops_it(tmp_path, monkeypatch):
-    from hil import runner
-    real = runner.build_plant
-
-    def faulty(cfg, buses):
-        plant = real(cfg, buses)
+def test_an_odrive_error_mid_run_stops_it(tmp_path):
+    def faulty(plant):
         drive = plant.drivers[0]
         original = drive.torque
 
@@ -147,10 +143,8 @@ def test_an_odrive_error_mid_run_stops_it(tmp_path, monkeypatch):
                 drive.axis_error |= 0x2000  # MOTOR_OVER_TEMP
             return original(t, q, qd)
         drive.torque = torque
-        return plant
-    monkeypatch.setattr(runner, "build_plant", faulty)
     with pytest.raises(SafetyStop, match="driver fault on joint joint1: ODrive error MOTOR_OVER_TEMP"):
-        run(load_config(HW, SIM + ["loop.duration_s=2"]), tmp_path / "f.mcap")
+        run(load_config(HW, SIM + ["loop.duration_s=2"]), tmp_path / "f.mcap", plant_hook=faulty)
 
 
 def test_odrive_keys_are_checked(tmp_path):

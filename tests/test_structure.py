@@ -24,7 +24,8 @@ CONTRACTS = [
     (HIL_CORE, ("sim_plant",)),
 ]
 
-#: the modules of hil outside its core that import sim_plant today (to shrink, never to grow)
+#: the modules of hil outside its core that import sim_plant, each only inside the functions a
+#: simulated run (or a config with simulator sections) calls (to shrink, never to grow)
 HIL_SIM_PLANT_USERS = {"hil.cli", "hil.config", "hil.runner"}
 
 NO_PINOCCHIO = "import sys\nsys.modules['pinocchio'] = None  # any import of it fails, as if not installed\n"
@@ -168,3 +169,27 @@ def test_every_closed_form_config_loads_and_builds_its_arm_without_pinocchio():
                              "pip install 'hil-motor-runtime[urdf]'"
         else:
             assert result in ("OneLink", "TwoLink"), f"{path}: {result}"
+
+
+BLOCK_SIMULATOR = """
+import sys
+sys.modules['sim_plant'] = None  # any import of the simulator fails
+from hil.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_the_runtime_loads_the_simulator_only_when_a_run_asks_for_one(tmp_path):
+    """hil.config, hil.runner and hil.cli load without sim_plant; a real-driver config is read
+    and checked without it; a simulated run is what loads it."""
+    assert not {m for m in _loaded(("hil.config", "hil.runner", "hil.cli"), False) if _under(m, ("sim_plant",))}
+    r = subprocess.run([sys.executable, "-c", BLOCK_SIMULATOR, "run", "configs/hardware/ak70_two_joint.toml",
+                        "--set", "bus.interface=virtual", "--set", "bus.channel=nobody", "--set", "safety.stale_feedback_s=0.05",
+                        "--duration", "0.05", "--out", str(tmp_path / "hw.mcap")],
+                       capture_output=True, text=True, cwd=ROOT, timeout=60)
+    # no driver answers on the empty bus: the run is refused at enable, after the config, the
+    # wire and the log were built without the simulator
+    assert r.returncode == 1 and "no answer within 0.5 s from joint(s)" in r.stderr, r.stderr
+    r = subprocess.run([sys.executable, "-c", BLOCK_SIMULATOR, "run", "configs/two_link_pd.toml", "--duration", "0.05",
+                        "--out", str(tmp_path / "sim.mcap")], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode != 0 and "sim_plant" in r.stderr  # a simulated run needs it
