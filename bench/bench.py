@@ -48,8 +48,8 @@ import numpy as np
 from hil import analysis
 from hil.analysis import analyze, analyze_log, read_log
 from hil.clock import measure_floor
-from hil.config import load_config
-from hil.runner import run, with_overrides
+from hil.config import load_config, run_overrides
+from hil.runner import run
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS_PAGE = ROOT / "docs" / "performance.md"  # the page whose figures --docs rewrites
@@ -86,7 +86,7 @@ def _ratio(run_value: float | None, floor_value: float | None) -> float | None:
 
 
 def _config(name: str, clock: str, duration_s: float, overrides=()):
-    return with_overrides(load_config(ROOT / "configs" / name, list(overrides)), clock, duration_s)
+    return load_config(ROOT / "configs" / name, [*overrides, *run_overrides(clock, duration_s)])
 
 
 @contextlib.contextmanager

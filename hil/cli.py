@@ -17,7 +17,7 @@ from firmware_bridge.link import BusFault
 from firmware_bridge.serial_board import serial_load
 from firmware_bridge.transport import BusOpenError
 from hil.analysis import LogError, analyze
-from hil.config import SERIAL_BOARD, ConfigError, bus_load_of, load_config
+from hil.config import SERIAL_BOARD, ConfigError, bus_load_of, load_config, run_overrides
 from hil.errors import InputError, LogLost, RunStopped
 
 
@@ -74,9 +74,9 @@ def format_summary(m: dict) -> str:
 
 
 def cmd_run(args) -> int:
-    from hil.runner import run, with_overrides
+    from hil.runner import run
 
-    cfg = with_overrides(load_config(args.config, args.set), args.clock, args.duration)
+    cfg = load_config(args.config, [*args.set, *run_overrides(args.clock, args.duration)])
     lines = []
     for bus in cfg.buses:
         joints = sum(j.bus == bus.name for j in cfg.joints)
@@ -176,7 +176,7 @@ def cmd_sim(args) -> int:
     sets = " ".join(f"--set {key(b)}.interface=slcan --set {key(b)}.channel={port}" for b, port in zip(cfg.buses, ports))
     where = ", ".join(f"bus {b.name} at {port}" for b, port in zip(cfg.buses, ports))
     print(f"plant {cfg.plant.model} ({len(cfg.joints)} joints) behind SLCAN adapters: {where}; "
-          f"run the loop with {sets} --set plant.simulated=false; Ctrl-C stops", flush=True)
+          f"run the loop with {sets} --set plant.simulated=false --clock realtime; Ctrl-C stops", flush=True)
     stop = threading.Event()
     try:
         serve_on_pty(lambda buses: _printing_events(build_plant(cfg, buses)), [m for m, _ in ptys], stop)

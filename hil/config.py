@@ -224,6 +224,13 @@ def apply_overrides(raw: dict, overrides: list[str], source: str) -> None:
             raise ConfigError(f"--set {path}: {'.'.join(keys[:-1])} is not a table")
 
 
+def run_overrides(clock: str | None = None, duration_s: float | None = None) -> list[str]:
+    """``hil run``'s --clock and --duration as the ``--set`` overrides they are, so that one
+    validation checks them with everything else (and ``resolved`` records them)."""
+    return ([f'loop.clock="{clock}"'] if clock is not None else []) + \
+        ([f"loop.duration_s={duration_s!r}"] if duration_s is not None else [])
+
+
 def load_config(path: str | Path, overrides: list[str] = ()) -> Config:
     """Read, override and validate a config file. Raises ConfigError (one line)."""
     path = Path(path)

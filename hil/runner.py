@@ -3,9 +3,7 @@ drivers are simulated (by configuration only)."""
 from __future__ import annotations
 
 import collections
-import math
 import contextlib
-import dataclasses
 import gc
 import itertools
 import os
@@ -113,21 +111,6 @@ def check_log(path: Path, ticks: int) -> None:
         raise LogWriterError(f"{path}: the log does not read back whole ({type(e).__name__}: {e})") from None
     if logged != ticks:
         raise LogWriterError(f"{path}: the log holds {logged} ticks, the run ran {ticks}")
-
-
-def with_overrides(cfg: Config, clock: str | None = None, duration_s: float | None = None) -> Config:
-    """The config with the CLI's --clock / --duration applied (and recorded in ``resolved``)."""
-    loop = cfg.loop
-    if clock is not None:
-        loop = dataclasses.replace(loop, clock=clock)
-    if duration_s is not None:
-        if not (duration_s > 0 and math.isfinite(duration_s)):
-            raise ConfigError(f"--duration: must be a finite number of seconds > 0, got {duration_s:g}")
-        if round(duration_s * loop.rate_hz) < 1:
-            raise ConfigError(f"--duration: {duration_s:g} s is shorter than one period at {loop.rate_hz:g} Hz")
-        loop = dataclasses.replace(loop, duration_s=duration_s)
-    resolved = {**cfg.resolved, "loop": {**cfg.resolved["loop"], "clock": loop.clock, "duration_s": loop.duration_s}}
-    return dataclasses.replace(cfg, loop=loop, resolved=resolved)
 
 
 class Progress:

@@ -222,10 +222,9 @@ def _realtime_log(path, floor: dict | None, ticks: int = 1000, overruns: int = 2
     ``overruns`` ticks overrun, with (or without) a ``hil.timing_floor`` record."""
     from hil.config import load_config
     from hil.log import McapLog
-    from hil.runner import with_overrides
     from hil.safety import SafeCommand
     from hil.signals import JointState, Reference
-    cfg = with_overrides(load_config(CONFIGS / "two_link_pd.toml"), "realtime")
+    cfg = load_config(CONFIGS / "two_link_pd.toml", ['loop.clock="realtime"'])
     log = McapLog(path, cfg.resolved, cfg.joint_names, ("tau_g",))
     if floor is not None:
         log.metadata("hil.timing_floor", {k: repr(float(v)) for k, v in floor.items()})
