@@ -317,7 +317,7 @@ def parse_config(raw: dict, source: Path) -> Config:
     tt.done()
     safety = SafetyConfig.parse(root.table("safety") or Table({}, "safety", str(source)), n)
     log = _log(root.table("log") or Table({}, "log", str(source)), source)
-    faults = [_fault(t, names, plant) for t in root.tables("faults")]
+    faults = _faults(root.tables("faults"), names, plant)
     root.done()
     return Config(source, loop, plant, buses, joints, sensors, kind, params, ctx, trajectory, safety, log,
                   root.resolved, faults)
@@ -421,30 +421,17 @@ def _plant(t: Table, n: int, joint_names: list[str], source: Path) -> PlantConfi
             coulomb=lt.number("coulomb", 0.0, min=0.0)))
         lt.done()
     payload = None
-    pt = t.table("payload")
-    if pt is not None:
-        from sim_plant.server import Payload  # the simulator's records: loaded only when a config has them
+    if (pt := t.table("payload")) is not None:
+        from sim_plant.environment import Payload  # the simulator's own sections: loaded only when a config has them
 
-        payload = Payload(pt.number("mass", min=0.0, strict_min=True), pt.number("at_s", 0.0, min=0.0),
-                          pt.number("release_s", None, min=0.0))
-        if payload.release_s is not None and payload.release_s <= payload.at_s:
-            raise pt.error("release_s", f"must be after at_s = {payload.at_s:g} s")
-        pt.done()
+        payload = Payload.parse(pt)
     max_step = t.number("max_step_s", 5e-4, min=1e-6, max=0.01)
     walls = []
-    dims = len(urdf.task_axes) if urdf is not None else MODELS[model].task_dims
-    for wt in t.tables("walls"):
-        if not dims:
-            raise wt.error("point_m", f"walls need task-space kinematics, which model {model!r} does not have")
-        normal = wt.per_joint("normal", dims, each="task axis")
-        if not np.linalg.norm(normal) > 0:
-            raise wt.error("normal", "must not be the zero vector")
+    if wall_tables := t.tables("walls"):
         from sim_plant.environment import Wall
 
-        walls.append(Wall(wt.per_joint("point_m", dims, each="task axis"), normal,
-                          wt.number("stiffness_n_m", min=0.0, strict_min=True),
-                          wt.number("damping_n_s_m", 0.0, min=0.0), wt.number("friction", 0.0, min=0.0)))
-        wt.done()
+        dims = len(urdf.task_axes) if urdf is not None else MODELS[model].task_dims
+        walls = [Wall.parse(wt, dims, model) for wt in wall_tables]
     cfg = PlantConfig(model, simulated, process, gravity, links, payload,
                       t.per_joint("q0_rad", n, 0.0), t.per_joint("qd0_rad_s", n, 0.0), max_step,
                       t.number("feedback_delay_s", 0.0, min=0.0, max=1.0),
@@ -673,30 +660,13 @@ def _sensor(t: Table, buses: list[BusConfig]) -> SensorConfig:
     return cfg
 
 
-_FAULT_KEYS = {"drop_replies": ("rate",), "delay_replies": ("delay_s",), "corrupt_frames": ("mode",),
-               "encoder_jump": ("jump_rad",), "driver_fault": ("code",), "slow_controller": ("extra_s",)}
+def _faults(tables: list[Table], joint_names: list[str], plant: PlantConfig) -> list:
+    """``[[faults]]``, parsed by the simulator that injects them (sim_plant.faults.Fault)."""
+    if not tables:
+        return []
+    from sim_plant.faults import Fault  # only a config with faults loads the simulator's parser
 
-
-def _fault(t: Table, joint_names: list[str], plant: PlantConfig):
-    """One ``[[faults]]`` entry, as a :class:`sim_plant.faults.Fault`."""
-    from sim_plant.faults import CORRUPT_MODES, FAULT_KINDS, Fault  # only a config with [[faults]] loads them
-
-    kind = t.string("kind", choices=FAULT_KINDS)
-    if kind != "slow_controller" and not plant.simulated:
-        raise t.error("kind", f"{kind!r} is injected by the simulated plant; this plant is real ([plant] simulated = false)")
-    joint = t.string("joint", None, choices=joint_names)
-    values = {"rate": lambda: t.number("rate", 1.0, min=0.0, max=1.0),
-              "delay_s": lambda: t.number("delay_s", min=0.0, strict_min=True),
-              "mode": lambda: t.string("mode", "garbage", choices=CORRUPT_MODES),
-              "jump_rad": lambda: t.number("jump_rad"),
-              "code": lambda: t.integer("code", 0, min=0, max=0xFFFFFFFF),
-              "extra_s": lambda: t.number("extra_s", min=0.0, strict_min=True)}
-    duration = t.number("duration_s", None, min=0.0, strict_min=True)
-    fault = Fault(kind, None if joint is None else joint_names.index(joint), t.number("start_s", min=0.0),
-                  math.inf if duration is None else duration,
-                  **{key: values[key]() for key in _FAULT_KEYS.get(kind, ())})
-    t.done()
-    return fault
+    return [Fault.parse(t, joint_names, plant.simulated) for t in tables]
 
 
 def _log(t: Table, source: Path) -> LogConfig:

@@ -1,4 +1,7 @@
-"""What the arm can touch: compliant surfaces acting on the end effector.
+"""What the arm meets: a payload it grasps, and compliant surfaces acting on the end effector.
+
+A :class:`Payload` is a point mass the tip picks up at ``at_s`` (and lets go at
+``release_s``), ``[plant.payload]``.
 
 A :class:`Wall` is a half-plane in the arm's plane. Its ``normal`` is the unit
 vector pointing into the wall; with penetration d = (x - point) . normal > 0
@@ -15,6 +18,23 @@ from dataclasses import dataclass
 import numpy as np
 
 
+@dataclass(frozen=True, slots=True)
+class Payload:
+    mass: float  # kg, a point mass at the last link's tip
+    at_s: float  # plant time it attaches
+    release_s: float | None = None  # plant time it is let go (None: never)
+
+    @classmethod
+    def parse(cls, t) -> Payload:
+        """Validate ``[plant.payload]`` (a :class:`hil.table.Table`)."""
+        payload = cls(t.number("mass", min=0.0, strict_min=True), t.number("at_s", 0.0, min=0.0),
+                      t.number("release_s", None, min=0.0))
+        if payload.release_s is not None and payload.release_s <= payload.at_s:
+            raise t.error("release_s", f"must be after at_s = {payload.at_s:g} s")
+        t.done()
+        return payload
+
+
 @dataclass(frozen=True)
 class Wall:
     point_m: np.ndarray  # a point on the surface
@@ -23,6 +43,21 @@ class Wall:
     damping_n_s_m: float = 0.0  # b_e
     friction: float = 0.0  # mu
     slip_velocity_m_s: float = 0.005  # smoothing of sgn(v) in the friction
+
+    @classmethod
+    def parse(cls, t, dims: int, model: str) -> Wall:
+        """Validate one ``[[plant.walls]]`` entry (a :class:`hil.table.Table`) for an arm with
+        ``dims`` task-space coordinates (0: model ``model`` has no kinematics)."""
+        if not dims:
+            raise t.error("point_m", f"walls need task-space kinematics, which model {model!r} does not have")
+        normal = t.per_joint("normal", dims, each="task axis")
+        if not np.linalg.norm(normal) > 0:
+            raise t.error("normal", "must not be the zero vector")
+        wall = cls(t.per_joint("point_m", dims, each="task axis"), normal,
+                   t.number("stiffness_n_m", min=0.0, strict_min=True),
+                   t.number("damping_n_s_m", 0.0, min=0.0), t.number("friction", 0.0, min=0.0))
+        t.done()
+        return wall
 
     def __post_init__(self):
         norm = float(np.linalg.norm(self.normal))

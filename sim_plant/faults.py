@@ -28,6 +28,9 @@ import numpy as np
 FAULT_KINDS = ("drop_replies", "delay_replies", "corrupt_frames", "stuck_encoder", "encoder_jump", "driver_fault",
                "bus_off", "plant_crash", "slow_controller")
 CORRUPT_MODES = ("length", "id", "garbage")
+#: each kind's own keys (beyond kind, joint, start_s, duration_s)
+KIND_KEYS = {"drop_replies": ("rate",), "delay_replies": ("delay_s",), "corrupt_frames": ("mode",),
+             "encoder_jump": ("jump_rad",), "driver_fault": ("code",), "slow_controller": ("extra_s",)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,6 +45,27 @@ class Fault:
     jump_rad: float = 0.0  # encoder_jump
     code: int = 0  # driver_fault (0: the driver's generic fault)
     extra_s: float = 0.0  # slow_controller
+
+    @classmethod
+    def parse(cls, t, joint_names: list[str], simulated: bool) -> Fault:
+        """Validate one ``[[faults]]`` entry (a :class:`hil.table.Table`); every kind but
+        ``slow_controller`` needs a simulated plant to inject it."""
+        kind = t.string("kind", choices=FAULT_KINDS)
+        if kind != "slow_controller" and not simulated:
+            raise t.error("kind", f"{kind!r} is injected by the simulated plant; this plant is real "
+                                  f"([plant] simulated = false)")
+        joint = t.string("joint", None, choices=joint_names)
+        values = {"rate": lambda: t.number("rate", 1.0, min=0.0, max=1.0),
+                  "delay_s": lambda: t.number("delay_s", min=0.0, strict_min=True),
+                  "mode": lambda: t.string("mode", "garbage", choices=CORRUPT_MODES),
+                  "jump_rad": lambda: t.number("jump_rad"),
+                  "code": lambda: t.integer("code", 0, min=0, max=0xFFFFFFFF),
+                  "extra_s": lambda: t.number("extra_s", min=0.0, strict_min=True)}
+        duration = t.number("duration_s", None, min=0.0, strict_min=True)
+        fault = cls(kind, None if joint is None else joint_names.index(joint), t.number("start_s", min=0.0),
+                    math.inf if duration is None else duration, **{key: values[key]() for key in KIND_KEYS.get(kind, ())})
+        t.done()
+        return fault
 
     def active(self, t: float) -> bool:
         return self.start_s <= t < self.start_s + self.duration_s

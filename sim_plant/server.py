@@ -23,24 +23,16 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import can
 import numpy as np
 
 from arm_model.base import ArmModel
 from sim_plant.drivers.base import SimDriver
-from sim_plant.environment import Wall
+from sim_plant.environment import Payload, Wall
 from sim_plant.faults import FaultInjector, crash_process
 from sim_plant.hsp_board import SimHspBoard
 from sim_plant.sensors import SimSensor
-
-
-@dataclass(frozen=True, slots=True)
-class Payload:
-    mass: float  # kg, a point mass at the last link's tip
-    at_s: float  # plant time it attaches
-    release_s: float | None = None  # plant time it is let go (None: never)
 
 
 class PlantServer:

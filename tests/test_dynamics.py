@@ -8,7 +8,8 @@ import pytest
 from arm_model import Link, OneLink, TwoLink
 from firmware_bridge.protocols.mit import MOTOR_MODELS
 from sim_plant.drivers.mit import SimMitDriver
-from sim_plant.server import Payload, PlantServer
+from sim_plant.environment import Payload
+from sim_plant.server import PlantServer
 
 
 def _server(model, q0, qd0=None, max_step_s=5e-4, **kw):

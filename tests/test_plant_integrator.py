@@ -14,7 +14,8 @@ from sim_plant.drivers.damiao import SimDamiaoDriver
 from sim_plant.drivers.hsp import SimHspJoint
 from sim_plant.drivers.mit import SimMitDriver
 from sim_plant.drivers.odrive import SimODriveDriver
-from sim_plant.server import Payload, PlantServer
+from sim_plant.environment import Payload
+from sim_plant.server import PlantServer
 
 URDF = Path(__file__).resolve().parents[1] / "configs" / "urdf"
 ARM6_JOINTS = ["base_yaw", "shoulder_pitch", "elbow_pitch", "wrist_roll", "wrist_pitch", "tool_roll"]
