@@ -177,10 +177,6 @@ class Config:
         return [j.name for j in self.joints]
 
     @property
-    def torque_limits_nm(self) -> np.ndarray:
-        return self.controller_context.torque_limit_nm
-
-    @property
     def model(self):
         """The configured arm model (the plant's, and the model-based controllers' nominal one)."""
         return self.controller_context.model

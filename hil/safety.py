@@ -116,7 +116,7 @@ class SafetyLimits:
         joints, sc = cfg.joints, cfg.safety
         column = lambda key: np.array([getattr(j, key) for j in joints], dtype=float)  # noqa: E731
         encodable = np.array([j.encodable() for j in joints], dtype=float).reshape(len(joints), 2)
-        return cls(torque_nm=cfg.torque_limits_nm, position_min_rad=column("position_min_rad"),
+        return cls(torque_nm=column("torque_limit_nm"), position_min_rad=column("position_min_rad"),
                    position_max_rad=column("position_max_rad"), soft_min_rad=column("soft_min_rad"),
                    soft_max_rad=column("soft_max_rad"), velocity_max_rad_s=column("velocity_max_rad_s"),
                    brake_damping_nm_s_rad=sc.brake_damping_nm_s_rad,
