@@ -135,3 +135,23 @@ def test_force_controllers_need_a_force_sensor():
     with pytest.raises(ConfigError, match=r"trajectory.kind: 'circle' is a task-space trajectory but controller"):
         load_config(CONFIGS / "two_link_force.toml",
                     ["trajectory={kind='circle', center_m=[0.3, 0], radius_m=0.05, frequency_hz=0.2}"])
+
+
+@pytest.mark.parametrize("config", ["two_link_force.toml", "two_link_hybrid.toml"])
+def test_the_logged_m_hat_is_the_one_the_tick_used(tmp_path, config):
+    """As a_hat: tick k logs the estimate its force command used, before that tick's step, so
+    m_hat(k + 1) - m_hat(k) is tick k's step (the hybrid law logged it after, one tick early)."""
+    from hil.signals import JointState
+    cfg = load_config(CONFIGS / config, ["controller.m_hat0=1.0"])
+    c = cfg.build_controller()
+    q = np.asarray(cfg.plant.q0_rad, dtype=float)
+    law = c.law if hasattr(c, "law") else c.force_law
+    moved = 0
+    for k in range(50):
+        before = law.m_hat
+        force = np.array([4.0 + 0.01 * k, 0.0, 0.0])  # pressing on the surface, so the law adapts
+        out = c.update(JointState(q, np.zeros(2), np.zeros(2), np.zeros(2, dtype=np.int64), force),
+                       cfg.trajectory.sample(k * cfg.loop.period_s))
+        assert out.internals["m_hat"] == before
+        moved += law.m_hat != before
+    assert moved > 0

@@ -77,18 +77,19 @@ class AdaptiveHybrid(OperationalSpace):
         events = self._singularity_guard(q, det_J, s_tilde)
         f_e = float(state.force_n[:2] @ n)
         V_force = 0.0
+        m_hat = self.force_law.m_hat  # logged as used this tick (before its step), as a_hat is
         frozen = self.stale.any(state)
         if self.holding:
             tau, S_x, S_q, a_hat = self._hold(q, qd, J)
         else:
             tau, S_q, a_hat = self._track(q, qd, J, S_x, x_r_dot, x_r_ddot, frozen)
-            f, _, _, V_force = self.force_law.update(f_e, self.hp.force.k_e * float(x_dot @ n), ref.q_d[1],
+            f, _, m_hat, V_force = self.force_law.update(f_e, self.hp.force.k_e * float(x_dot @ n), ref.q_d[1],
                                                      ref.qd_d[1], ref.qdd_d[1], normal_mass(model, q, J, n), frozen)
             tau = tau + J.T @ (f * n)
         a_tilde = a_hat - self.a
         V_motion = 0.5 * S_q @ model.inertia_matrix(q) @ S_q + 0.5 * a_tilde @ (self.P_inv * a_tilde)
         s = float((x - self.hp.origin_m) @ self.t)
         return ControlOutput(tau, {"tracked": np.array([s, f_e]), "x_m": x, "S": S_x, "a_hat": a_hat,
-                                   "m_hat": self.force_law.m_hat, "V_motion": float(V_motion),
+                                   "m_hat": m_hat, "V_motion": float(V_motion),
                                    "V_force": float(V_force), "det_J": det_J,
                                    "holding": float(self.holding), "frozen": float(frozen)}, events)
