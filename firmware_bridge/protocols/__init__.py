@@ -1,7 +1,9 @@
 """Motor-driver protocols, one module per protocol, discovered from a registry.
 
 A user adds a protocol by subclassing :class:`MotorDriver` and calling
-:func:`register_protocol` before the config is loaded.
+:func:`register_protocol` before the config is loaded, or, from an installed
+package, as a ``hil.protocols`` entry point (with its simulated twin as a
+``hil.sim_drivers`` one).
 """
 from firmware_bridge.protocols.base import NO_STATE, Feedback, MotorDriver
 from firmware_bridge.protocols.damiao import DamiaoDriver

@@ -1,7 +1,8 @@
 """Controllers, one module per law, discovered from a registry.
 
 A user adds a law by subclassing :class:`Controller` and calling
-:func:`register_controller` before the config is loaded.
+:func:`register_controller` before the config is loaded, or, from an installed
+package, as a ``hil.controllers`` entry point (:mod:`hil.plugins`).
 """
 from hil.controllers.adaptive_force import AdaptiveForce
 from hil.controllers.adaptive_hybrid import AdaptiveHybrid
