@@ -195,7 +195,17 @@ def _printing_events(plant):
 
 def cmd_config(args) -> int:
     """Print the resolved config stored in a log, as TOML that ``hil run`` accepts; a
-    recovered or damaged log is said so on stderr (the config is whole: exit 0)."""
+    recovered or damaged log is said so on stderr (the config is whole: exit 0). With
+    --reference: every key the validators accept, as Markdown."""
+    if args.reference:
+        from hil.config_reference import reference
+
+        if args.log is not None:
+            raise ConfigError("config: give a LOG or --reference, not both")
+        print(reference())
+        return 0
+    if args.log is None:
+        raise ConfigError("config: give the LOG whose config to print (or --reference)")
     from hil.analysis import read_log, read_warning
     from hil.toml_out import dumps
 
@@ -387,7 +397,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", help="output file (default: the log's name with the format's suffix)")
     e.set_defaults(func=cmd_export)
     g = sub.add_parser("config", help="print the resolved config a log was run with, as TOML")
-    g.add_argument("log", help="MCAP log written by hil run")
+    g.add_argument("log", nargs="?", help="MCAP log written by hil run")
+    g.add_argument("--reference", action="store_true",
+                   help="print every key a config takes (type, default, range, unit), from the validators")
     g.set_defaults(func=cmd_config)
     a = sub.add_parser("analyze", help="print the metrics of a log")
     a.add_argument("log", help="MCAP log written by hil run")

@@ -248,8 +248,10 @@ def load_config(path: str | Path, overrides: list[str] = ()) -> Config:
     return parse_config(raw, path)
 
 
-def parse_config(raw: dict, source: Path) -> Config:
-    root = Table(raw, "", str(source))
+def parse_config(raw: dict, source: Path, spec: dict | None = None) -> Config:
+    """Validate a config's ``raw`` TOML; ``spec`` (optional) collects what the validators
+    accept (:class:`hil.table.Table`), for the config reference."""
+    root = Table(raw, "", str(source), spec)
     loop = _loop(root.table("loop", required=True))
     buses = _buses(root, str(source))
     joint_tables = root.tables("joints", required=True)
@@ -293,6 +295,7 @@ def parse_config(raw: dict, source: Path) -> Config:
 
     ct = root.table("controller", required=True)
     kind = registered(ct, "kind", CONTROLLERS, "hil.controllers", Controller)
+    ct.context = kind
     torque_limits = np.array([j.torque_limit_nm for j in joints])
     ctx = ControllerContext(n, loop.period_s, torque_limits, plant.build_model(),
                             force_sensors=sum(s.kind == "force" for s in sensors),
@@ -303,6 +306,7 @@ def parse_config(raw: dict, source: Path) -> Config:
     ct.done()
     tt = root.table("trajectory", required=True)
     tkind = registered(tt, "kind", TRAJECTORIES, "hil.trajectories", Trajectory)
+    tt.context = tkind
     space = TRAJECTORIES[tkind].space
     if space != CONTROLLERS[kind].space:
         raise tt.error("kind", f"{tkind!r} is a {space}-space trajectory but controller {kind!r} "
@@ -311,8 +315,8 @@ def parse_config(raw: dict, source: Path) -> Config:
         raise tt.error("kind", f"{tkind!r} needs task-space kinematics, which model {plant.model!r} does not have")
     trajectory = TRAJECTORIES[tkind].parse(tt, n if space == "joint" else ctx.model.task_dims)
     tt.done()
-    safety = SafetyConfig.parse(root.table("safety") or Table({}, "safety", str(source)), n)
-    log = _log(root.table("log") or Table({}, "log", str(source)), source)
+    safety = SafetyConfig.parse(root.table("safety") or root.empty("safety"), n)
+    log = _log(root.table("log") or root.empty("log"), source)
     faults = _faults(root.tables("faults"), names, plant)
     root.done()
     return Config(source, loop, plant, buses, joints, sensors, kind, params, ctx, trajectory, safety, log,
@@ -474,7 +478,7 @@ def _buses(root: Table, source: str) -> list[BusConfig]:
     if many and one is not None:
         raise root.error("buses", "give either [bus] or [[buses]], not both")
     if not many:
-        return [_bus(one or Table({}, "bus", source), "bus")]
+        return [_bus(one or root.empty("bus"), "bus")]
     buses = [_bus(t, t.path) for t in many]
     for t, b in zip(many, buses):
         first = next(c for c in buses if c.name == b.name)
@@ -526,7 +530,9 @@ def _joint(t: Table, buses: list[BusConfig], before: list[JointConfig]) -> Joint
             why = f" ({cls.can_id_range_why})" if cls.can_id_range_why else ""
             raise t.error("can_id", f"must be >= {lo}, got {can_id}" if can_id < lo
                           else f"must be <= {hi}, got {can_id}{why}")
+    t.context = protocol  # the protocol's own keys (the reference lists them under it)
     params = cls.parse_params(t)
+    t.context = None
     torque_limit = t.number("torque_limit", params.t_max, min=0.0, strict_min=True)
     if torque_limit > params.t_max:
         raise t.error("torque_limit", f"{torque_limit:g} N·m exceeds the motor's t_max of {params.t_max:g} N·m")

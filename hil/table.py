@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -21,13 +22,33 @@ def _type_name(value: Any) -> str:
 
 
 class Table:
-    """A TOML table being validated. Reads mark keys used; :meth:`done` rejects the rest."""
+    """A TOML table being validated. Reads mark keys used; :meth:`done` rejects the rest.
 
-    def __init__(self, data: dict, path: str, source: str):
-        self.data, self.path, self.source = data, path, source
+    ``spec`` (optional, shared with every sub-table): each read also records what the
+    validator accepts for its key (the key path with ``[]`` for array indices -> type,
+    default, range, choices), which is what the config reference is generated from."""
+
+    def __init__(self, data: dict, path: str, source: str, spec: dict | None = None):
+        self.data, self.path, self.source, self.spec = data, path, source, spec
+        #: what this table's keys depend on (a controller's kind, a joint's protocol), for the reference
+        self.context: str | None = None
         self._used: set[str] = set()
         #: every key read, with defaults filled in: the config as it was used
         self.resolved: dict = {}
+
+    def _note(self, key: str, kind: str, default: Any, lo=None, hi=None, strict_min: bool = False,
+              choices=None) -> None:
+        if self.spec is None:
+            return
+        path = re.sub(r"\[\d+\]", "[]", self.key(key))
+        entry = self.spec.setdefault((path, self.context), {"type": kind, "defaults": set(), "range": None,
+                                                            "choices": set(), "choice_sets": set()})
+        entry["defaults"].add("required" if default is REQUIRED else repr(default))
+        if lo is not None or hi is not None:
+            entry["range"] = (lo, hi, strict_min)
+        if choices is not None:
+            entry["choices"] |= set(choices)
+            entry["choice_sets"].add(frozenset(choices))
 
     def key(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key
@@ -50,6 +71,7 @@ class Table:
 
     def number(self, key: str, default: Any = REQUIRED, *, min: float | None = None,
                max: float | None = None, strict_min: bool = False) -> float:
+        self._note(key, "number", default, min, max, strict_min)
         v = self._raw(key, default)
         if v is None:
             return v
@@ -58,6 +80,7 @@ class Table:
         return self._keep(key, self._check_range(key, float(v), min, max, strict_min))
 
     def integer(self, key: str, default: Any = REQUIRED, *, min: int | None = None, max: int | None = None) -> int:
+        self._note(key, "integer", default, min, max)
         v = self._raw(key, default)
         if v is None:
             return v
@@ -66,6 +89,7 @@ class Table:
         return self._keep(key, int(self._check_range(key, v, min, max, False)))
 
     def string(self, key: str, default: Any = REQUIRED, *, choices: Any = None) -> str:
+        self._note(key, "string", default, choices=choices)
         v = self._raw(key, default)
         if v is None:
             return v
@@ -76,12 +100,14 @@ class Table:
         return self._keep(key, v)
 
     def string_or_integer(self, key: str, default: Any = REQUIRED) -> str | int:
+        self._note(key, "string or integer", default)
         v = self._raw(key, default)
         if isinstance(v, bool) or not isinstance(v, (str, int)):
             raise self.error(key, f"expected a string or an integer, got {_type_name(v)}")
         return self._keep(key, v)
 
     def boolean(self, key: str, default: Any = REQUIRED) -> bool:
+        self._note(key, "boolean", default)
         v = self._raw(key, default)
         if not isinstance(v, bool):
             raise self.error(key, f"expected true or false, got {_type_name(v)}")
@@ -90,6 +116,7 @@ class Table:
     def per_joint(self, key: str, n: int, default: Any = REQUIRED, *, min: float | None = None,
                   max: float | None = None, strict_min: bool = False, each: str = "joint") -> np.ndarray:
         """A number for every joint (or every ``each``): an array of ``n`` numbers, or one number for all."""
+        self._note(key, f"number per {each}", default, min, max, strict_min)
         v = self._raw(key, default)
         if v is None:
             return None
@@ -104,22 +131,28 @@ class Table:
         return self._keep(key, np.array(out * n if not isinstance(v, list) else out, dtype=float))
 
     def table(self, key: str, required: bool = False) -> Table | None:
+        self._note(key, "table", REQUIRED if required else None)
         v = self._raw(key, REQUIRED if required else None)
         if v is None:
             return None
         if not isinstance(v, dict):
             raise self.error(key, f"expected a table, got {_type_name(v)}")
-        sub = Table(v, self.key(key), self.source)
+        sub = Table(v, self.key(key), self.source, self.spec)
         self.resolved[key] = sub.resolved
         return sub
 
     def tables(self, key: str, required: bool = False) -> list[Table]:
+        self._note(key, "array of tables", REQUIRED if required else [])
         v = self._raw(key, REQUIRED if required else [])
         if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
             raise self.error(key, f"expected an array of tables ([[{self.key(key)}]]), got {_type_name(v)}")
-        subs = [Table(x, f"{self.key(key)}[{i}]", self.source) for i, x in enumerate(v)]
+        subs = [Table(x, f"{self.key(key)}[{i}]", self.source, self.spec) for i, x in enumerate(v)]
         self.resolved[key] = [sub.resolved for sub in subs]
         return subs
+
+    def empty(self, key: str) -> Table:
+        """A sub-table with nothing in it, for a section the file leaves out (its defaults)."""
+        return Table({}, self.key(key), self.source, self.spec)
 
     def done(self) -> None:
         unknown = sorted(set(self.data) - self._used)

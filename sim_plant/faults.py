@@ -62,7 +62,9 @@ class Fault:
                   "code": lambda: t.integer("code", 0, min=0, max=0xFFFFFFFF),
                   "extra_s": lambda: t.number("extra_s", min=0.0, strict_min=True)}
         duration = t.number("duration_s", None, min=0.0, strict_min=True)
-        fault = cls(kind, None if joint is None else joint_names.index(joint), t.number("start_s", min=0.0),
+        start = t.number("start_s", min=0.0)
+        t.context = kind  # the kind's own keys (the config reference lists them under it)
+        fault = cls(kind, None if joint is None else joint_names.index(joint), start,
                     math.inf if duration is None else duration, **{key: values[key]() for key in KIND_KEYS.get(kind, ())})
         t.done()
         return fault
