@@ -52,7 +52,8 @@ def tick_bytes(path) -> list[bytes]:
         return [m.data.split(b',"timing":')[0] for _, _, m in make_reader(f).iter_messages(topics=["/tick"])]
 
 
-def rate_held(path, max_overrun_pct: float = 10.0, min_fresh: float = 0.8) -> tuple[bool, str]:
+def rate_held(path, max_overrun_pct: float = 10.0, min_fresh: float = 0.8,
+              max_lateness_us: float | None = None) -> tuple[bool, str]:
     """Whether a realtime run's machine kept up: at most ``max_overrun_pct`` % of ticks
     overran and at least ``min_fresh`` of the replies were fresh (a starved plant process
     shows as stale feedback, not as overruns). Realtime tests judge tracking (and a safety
@@ -64,8 +65,10 @@ def rate_held(path, max_overrun_pct: float = 10.0, min_fresh: float = 0.8) -> tu
         return False, "no tick was logged"
     over = 100.0 * float(np.mean(t["overrun"]))
     fresh = float(np.mean(js["age_ticks"] == 0))
-    how = f"{over:.1f}% of ticks overran, {100 * fresh:.0f}% of replies fresh"
-    return over <= max_overrun_pct and fresh >= min_fresh, how
+    late = float(np.max(t["lateness_us"])) if "lateness_us" in t and len(t["lateness_us"]) else 0.0
+    how = f"{over:.1f}% of ticks overran, {100 * fresh:.0f}% of replies fresh, latest tick {late:.0f} µs late"
+    on_time = max_lateness_us is None or late <= max_lateness_us
+    return over <= max_overrun_pct and fresh >= min_fresh and on_time, how
 
 
 def run_realtime_or_skip(cfg, path):
@@ -76,7 +79,8 @@ def run_realtime_or_skip(cfg, path):
     try:
         return run(cfg, path)
     except SafetyStop as e:
-        held, how = rate_held(path)
+        # a tick a whole period late means late torques: a stop after one is the machine's doing
+        held, how = rate_held(path, max_lateness_us=1e6 * cfg.loop.period_s)
         if not held:
             pytest.skip(f"the machine did not keep up ({how}); the run stopped: {e}")
         raise

@@ -117,14 +117,20 @@ def test_a_full_ring_in_realtime_drops_ticks_counts_them_and_says_so(tmp_path):
     assert "137 ticks dropped" in overflow[-1]["message"]
 
 
-def test_a_killed_writer_is_seen_at_the_next_tick(tmp_path):
-    log = RingLog(tmp_path / "k.mcap", {}, JOINTS, ("S", "a_hat", "V"), blocking=True, flush_interval_s=0.01)
+def _killed_after_500_ticks(log):
+    """Feed ``log`` 500 ticks, let its writer flush them, SIGKILL the writer; the rest of the ticks."""
     ticks = _ticks(10_000)
     for _ in range(500):
         log.tick(*next(ticks))
     time.sleep(0.1)
     os.kill(log.process.pid, signal.SIGKILL)
     log.process.join(5.0)
+    return ticks
+
+
+def test_a_killed_writer_is_seen_at_the_next_tick(tmp_path):
+    log = RingLog(tmp_path / "k.mcap", {}, JOINTS, ("S", "a_hat", "V"), blocking=True, flush_interval_s=0.01)
+    ticks = _killed_after_500_ticks(log)
     with pytest.raises(LogWriterError, match="killed by signal 9"):
         log.tick(*next(ticks))
     with pytest.raises(LogWriterError, match="killed by signal 9"):
@@ -257,12 +263,7 @@ def test_a_writer_that_dies_with_on_write_error_continue_leaves_the_loop_running
     warned = []
     log = RingLog(tmp_path / "c.mcap", {}, JOINTS, ("S", "a_hat", "V"), blocking=True, flush_interval_s=0.01,
                   on_write_error="continue", warn=warned.append)
-    ticks = _ticks(10_000)
-    for _ in range(500):
-        log.tick(*next(ticks))
-    time.sleep(0.1)
-    os.kill(log.process.pid, signal.SIGKILL)
-    log.process.join(5.0)
+    ticks = _killed_after_500_ticks(log)
     for _ in range(300):  # no raise: each tick is counted instead
         log.tick(*next(ticks))
     log.event(0.8, "stop", "completed")

@@ -121,7 +121,7 @@ class AdaptiveForce(Controller):
 
     def __init__(self, params: AdaptiveForceParams, ctx: ControllerContext):
         self.p = params
-        self.stale = StaleFeedback(ctx.feedback_period_ticks)
+        self.stale = StaleFeedback(ctx.feedback_period_ticks, ctx.n)
         self.law = ForceLaw(params.law, ctx.dt_s)
         self.model = ctx.model
         self.n = params.normal

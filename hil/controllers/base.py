@@ -38,9 +38,11 @@ class StaleFeedback:
     (period 1) is stale at age 1; an ODrive's cyclic 2 ms feedback at 1 kHz is one tick old
     every other tick, and that is its newest reading, not a lost one."""
 
-    def __init__(self, period_ticks: np.ndarray | None):
+    def __init__(self, period_ticks: np.ndarray | None, n: int):
         self.after = None if period_ticks is None or np.all(np.asarray(period_ticks) <= 1) else \
             np.asarray(period_ticks)
+        self._none = np.zeros(n)  # ``frozen`` of every fresh tick: one array, never written
+        self._none.flags.writeable = False
 
     def any(self, state: JointState) -> bool:
         if self.after is None:  # count_nonzero: ages are never negative, and it allocates nothing
@@ -50,6 +52,14 @@ class StaleFeedback:
     def joints(self, state: JointState) -> np.ndarray:
         """Per joint, True where the reading is stale."""
         return state.age_ticks > 0 if self.after is None else state.age_ticks >= self.after
+
+    def per_joint(self, state: JointState) -> tuple[np.ndarray | None, np.ndarray]:
+        """(:meth:`joints`, or None when every reading is fresh; the ``frozen`` internal of
+        per-joint laws, 1.0 where stale: on fresh ticks one shared read-only zero array)."""
+        if not self.any(state):
+            return None, self._none
+        stale = self.joints(state)
+        return stale, stale * 1.0
 
 
 class Controller(ABC):

@@ -191,7 +191,7 @@ class MRAC(Controller):
 
     def __init__(self, params: MRACParams, ctx: ControllerContext):
         self.p = params
-        self.stale = StaleFeedback(ctx.feedback_period_ticks)
+        self.stale = StaleFeedback(ctx.feedback_period_ticks, ctx.n)
         self.dt = ctx.dt_s
         self.n = ctx.n
         self.model = ctx.model
@@ -205,8 +205,6 @@ class MRAC(Controller):
         self._diag_k = np.flatnonzero(self.iu[0] == self.iu[1])
         self._cols = np.asarray(self.cols, dtype=np.intp)
         self._zero = np.zeros(ctx.n)
-        self._none_frozen = np.zeros(ctx.n)  # ``frozen`` of every fresh tick: one array, never written
-        self._none_frozen.flags.writeable = False
         self.m_hat = params.m_hat0.copy()
         self.n_hat = params.n_hat0.copy()
         self.z = np.zeros(ctx.n)  # int (r - x_p) dt, including this tick
@@ -230,12 +228,10 @@ class MRAC(Controller):
         if self.x_m is None:
             self.x_m, self.v_m = x_p.copy(), x_v.copy()
             self.z = self.bumpless_integral(x_p, x_v)
-        stale = self.stale.any(state)
-        frozen = self._none_frozen
+        held, frozen = self.stale.per_joint(state)
+        stale = held is not None
         if stale:
-            held = self.stale.joints(state)
             self.z = np.where(held, self.z, self.z + dt * (ref.q_d - x_p))
-            frozen = held * 1.0
         else:
             self.z = self.z + dt * (ref.q_d - x_p)
         u = self.outer_loop(state, ref)

@@ -121,7 +121,7 @@ class OperationalSpace(Controller):
 
     def __init__(self, params: OperationalSpaceParams, ctx: ControllerContext):
         self.p = params
-        self.stale = StaleFeedback(ctx.feedback_period_ticks)
+        self.stale = StaleFeedback(ctx.feedback_period_ticks, ctx.n)
         self.dt = ctx.dt_s
         self.model = ctx.model
         self.a = ctx.model.parameters()

@@ -45,15 +45,13 @@ class PID(Controller):
 
     def __init__(self, params: PIDParams, ctx: ControllerContext):
         self.p = params
-        self.stale = StaleFeedback(ctx.feedback_period_ticks)
+        self.stale = StaleFeedback(ctx.feedback_period_ticks, ctx.n)
         self.dt = ctx.dt_s
         self.limit = ctx.torque_limit_nm
         self.integral = np.zeros(ctx.n)  # rad·s
         with np.errstate(divide="ignore"):
             self.integral_bound = np.where(params.K_I > 0, params.i_limit_nm / params.K_I, np.inf)
         self._minus_bound = -self.integral_bound
-        self._none_frozen = np.zeros(ctx.n)  # ``frozen`` of every fresh tick: one array, never written
-        self._none_frozen.flags.writeable = False
 
     def update(self, state: JointState, ref: Reference) -> ControlOutput:
         p = self.p
@@ -66,11 +64,9 @@ class PID(Controller):
         # Anti-windup: integrate only where that does not deepen saturation; and never an error
         # that was not measured (stale feedback).
         hold = (np.abs(tau) > self.limit) & (np.sign(e) == np.sign(tau))
-        frozen = self._none_frozen
-        if self.stale.any(state):
-            stale = self.stale.joints(state)
+        stale, frozen = self.stale.per_joint(state)
+        if stale is not None:
             hold |= stale
-            frozen = stale * 1.0
         self.integral = np.where(hold, self.integral, candidate)
         tau_i = p.K_I * self.integral
         return ControlOutput(tau_p + tau_i + tau_d,

@@ -69,7 +69,7 @@ class SlotineLi(Controller):
 
     def __init__(self, params: SlotineLiParams, ctx: ControllerContext):
         self.p = params
-        self.stale = StaleFeedback(ctx.feedback_period_ticks)
+        self.stale = StaleFeedback(ctx.feedback_period_ticks, ctx.n)
         self.dt = ctx.dt_s
         self.model = ctx.model
         self.a = ctx.model.parameters(params.friction)  # for V only
