@@ -1,4 +1,4 @@
-"""Plugins: control laws, protocols, trajectories, arm models and simulated drivers that
+"""Plugins: control laws, protocols, trajectories, arm models, simulated drivers and fault kinds that
 other packages add, found through entry points as python-can finds its interfaces
 (``can.interface``). A package declares, in its ``pyproject.toml``::
 
@@ -23,6 +23,7 @@ GROUPS = {
     "hil.trajectories": "a hil.trajectories.Trajectory subclass ([trajectory] kind)",
     "hil.models": "an arm model class ([plant] model)",
     "hil.sim_drivers": "a sim_plant.drivers.SimDriver subclass, named as the protocol it simulates",
+    "hil.faults": "a sim_plant.faults.Fault subclass ([[faults]] kind)",
 }
 
 

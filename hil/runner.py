@@ -166,9 +166,8 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         clock = LockstepClock(period, plant.step_to) if lockstep else \
             RealtimeClock(period, cfg.loop.spin_s, advance=plant.step_to if plant is not None else None)
         controller = cfg.build_controller()
-        slow = [f for f in cfg.faults if f.kind == "slow_controller"]
-        if slow:
-            controller = SlowController(controller, slow, period)
+        for f in cfg.faults:  # a host fault (slow_controller) acts on the controller
+            controller = f.host_controller(controller, period)
         log = _open_log(stack, cfg, log_path, controller, lockstep, live_port)
         inbox = collections.deque()  # world events (a grasp) for the controller
 
@@ -344,25 +343,6 @@ def _open_wire(cfg: Config, stack: contextlib.ExitStack):
                             b.name)
         links.append(link)
     return links, sim.plant() if sim is not None else None, process
-
-
-class SlowController:
-    """The ``slow_controller`` fault: the configured controller, taking ``extra_s``
-    longer per update while a fault is active (counted in ticks of ``period_s``)."""
-
-    def __init__(self, inner, faults, period_s: float):
-        self.inner, self.faults, self.period_s, self.k = inner, faults, period_s, 0
-        self.internals, self.notify = inner.internals, inner.notify
-
-    def update(self, state, ref):
-        t = self.k * self.period_s
-        self.k += 1
-        extra = sum(f.extra_s for f in self.faults if f.active(t))
-        if extra:
-            until = time.perf_counter() + extra
-            while time.perf_counter() < until:  # busy, as a slow computation is
-                pass
-        return self.inner.update(state, ref)
 
 
 def _open_log(stack: contextlib.ExitStack, cfg: Config, path: Path, controller, lockstep: bool,

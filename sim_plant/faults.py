@@ -3,71 +3,67 @@
 Configured as ``[[faults]]`` entries (``kind``, ``joint``, ``start_s``,
 ``duration_s`` and the kind's own value). The plant applies them to what its
 drivers send and do, so the host sees exactly what it would see on real
-hardware — nothing in the runtime is told a fault was injected:
+hardware — nothing in the runtime is told a fault was injected.
 
-``drop_replies`` (``rate``: the fraction dropped, 1 = all), ``delay_replies``
-(``delay_s``), ``corrupt_frames`` (``mode``: ``length`` a truncated frame,
-``id`` the reply on a wrong arbitration ID, ``garbage`` random payload bytes —
-on a serial board random bytes on the wire), ``stuck_encoder`` (the reported
-position freezes, velocity reads 0), ``encoder_jump`` (``jump_rad`` added to the
-reported position), ``driver_fault`` (``code``: the driver's own error code; it
-drops torque), ``bus_off`` (the joint's bus goes silent; behind the plant
-process, the adapter is unplugged), ``plant_crash`` (the plant stops; the plant
-process dies). ``slow_controller`` (``extra_s`` added to each controller update)
-is the host's fault and applied by the runner.
+Each kind is one :class:`Fault` subclass that owns its keys (``parse_values``)
+and its effect, through the hooks below; :data:`FAULTS` is the registry
+(``register_fault``; a package adds one through the ``hil.faults`` entry-point
+group, as :mod:`hil.plugins` describes). ``slow_controller`` is the host's fault: its effect is on
+the controller the runner builds (``host_controller``), and it needs no
+simulated plant.
 """
 from __future__ import annotations
 
 import math
 import os
+import time
 from dataclasses import dataclass
+from typing import ClassVar
 
 import can
 import numpy as np
 
-FAULT_KINDS = ("drop_replies", "delay_replies", "corrupt_frames", "stuck_encoder", "encoder_jump", "driver_fault",
-               "bus_off", "plant_crash", "slow_controller")
+from hil.plugins import registered
+
 CORRUPT_MODES = ("length", "id", "garbage")
-#: each kind's own keys (beyond kind, joint, start_s, duration_s)
-KIND_KEYS = {"drop_replies": ("rate",), "delay_replies": ("delay_s",), "corrupt_frames": ("mode",),
-             "encoder_jump": ("jump_rad",), "driver_fault": ("code",), "slow_controller": ("extra_s",)}
 
 
 @dataclass(frozen=True, slots=True)
 class Fault:
-    kind: str
+    """One ``[[faults]]`` entry. The hooks are the kind's effect; the defaults do nothing.
+
+    Hooks that take ``rng`` draw from the injector's seeded generator, so a run
+    repeats; one that draws nothing must not touch it.
+    """
+    kind: ClassVar[str]
+    keys: ClassVar[tuple[str, ...]] = ()  # its own keys, beyond kind, joint, start_s, duration_s
+    on_host: ClassVar[bool] = False  # applied by the runner, not the simulated plant
+
     joint: int | None  # index in joint order; None: every joint (bus_off: every bus)
     start_s: float
     duration_s: float = math.inf
-    rate: float = 1.0  # drop_replies
-    delay_s: float = 0.0  # delay_replies
-    mode: str = "garbage"  # corrupt_frames
-    jump_rad: float = 0.0  # encoder_jump
-    code: int = 0  # driver_fault (0: the driver's generic fault)
-    extra_s: float = 0.0  # slow_controller
 
     @classmethod
     def parse(cls, t, joint_names: list[str], simulated: bool) -> Fault:
-        """Validate one ``[[faults]]`` entry (a :class:`hil.table.Table`); every kind but
-        ``slow_controller`` needs a simulated plant to inject it."""
-        kind = t.string("kind", choices=FAULT_KINDS)
-        if kind != "slow_controller" and not simulated:
+        """Validate one ``[[faults]]`` entry (a :class:`hil.table.Table`) as the kind it names."""
+        kind = registered(t, "kind", FAULTS, "hil.faults", Fault)
+        fault_cls = FAULTS[kind]
+        if not (fault_cls.on_host or simulated):
             raise t.error("kind", f"{kind!r} is injected by the simulated plant; this plant is real "
                                   f"([plant] simulated = false)")
         joint = t.string("joint", None, choices=joint_names)
-        values = {"rate": lambda: t.number("rate", 1.0, min=0.0, max=1.0),
-                  "delay_s": lambda: t.number("delay_s", min=0.0, strict_min=True),
-                  "mode": lambda: t.string("mode", "garbage", choices=CORRUPT_MODES),
-                  "jump_rad": lambda: t.number("jump_rad"),
-                  "code": lambda: t.integer("code", 0, min=0, max=0xFFFFFFFF),
-                  "extra_s": lambda: t.number("extra_s", min=0.0, strict_min=True)}
         duration = t.number("duration_s", None, min=0.0, strict_min=True)
         start = t.number("start_s", min=0.0)
         t.context = kind  # the kind's own keys (the config reference lists them under it)
-        fault = cls(kind, None if joint is None else joint_names.index(joint), start,
-                    math.inf if duration is None else duration, **{key: values[key]() for key in KIND_KEYS.get(kind, ())})
+        fault = fault_cls(None if joint is None else joint_names.index(joint), start,
+                          math.inf if duration is None else duration, **fault_cls.parse_values(t))
         t.done()
         return fault
+
+    @classmethod
+    def parse_values(cls, t) -> dict:
+        """The kind's own keys, read from ``t``, as keyword arguments of the class."""
+        return {}
 
     def active(self, t: float) -> bool:
         return self.start_s <= t < self.start_s + self.duration_s
@@ -75,21 +71,228 @@ class Fault:
     def on(self, joint: int) -> bool:
         return self.joint is None or self.joint == joint
 
+    # -- effects ------------------------------------------------------------
+    def begin(self, plant) -> None:
+        """Once, at the plant time the fault starts (``plant``: the :class:`sim_plant.server.PlantServer`)."""
+
+    def encoder(self, joint: int, q: float, qd: float, held: dict) -> tuple[float, float]:
+        """What ``joint``'s encoder reports for ``(q, qd)``; ``held``: this fault's memory for the run."""
+        return q, qd
+
+    def silences(self, joints_on_bus: list[int]) -> bool:
+        """Whether the bus carrying ``joints_on_bus`` takes and sends nothing."""
+        return False
+
+    def drops(self, rng: np.random.Generator) -> bool:
+        """Whether a reply is lost."""
+        return False
+
+    def corrupt_can(self, msg: can.Message, rng: np.random.Generator) -> can.Message:
+        return msg
+
+    def corrupt_serial(self, frame: bytes, rng: np.random.Generator) -> bytes:
+        return frame
+
+    def reply_delay_s(self) -> float:
+        """How late a reply goes out [s]."""
+        return 0.0
+
+    def host_controller(self, controller, period_s: float):
+        """The controller the runner runs, given the configured one."""
+        return controller
+
+
+@dataclass(frozen=True, slots=True)
+class DropReplies(Fault):
+    """``rate``: the fraction of the joint's replies lost (1 = all)."""
+    kind = "drop_replies"
+    keys = ("rate",)
+    rate: float = 1.0
+
+    @classmethod
+    def parse_values(cls, t) -> dict:
+        return {"rate": t.number("rate", 1.0, min=0.0, max=1.0)}
+
+    def drops(self, rng: np.random.Generator) -> bool:
+        return rng.random() < self.rate
+
+
+@dataclass(frozen=True, slots=True)
+class DelayReplies(Fault):
+    """``delay_s``: each reply goes out that much later."""
+    kind = "delay_replies"
+    keys = ("delay_s",)
+    delay_s: float = 0.0
+
+    @classmethod
+    def parse_values(cls, t) -> dict:
+        return {"delay_s": t.number("delay_s", min=0.0, strict_min=True)}
+
+    def reply_delay_s(self) -> float:
+        return self.delay_s
+
+
+@dataclass(frozen=True, slots=True)
+class CorruptFrames(Fault):
+    """``mode``: ``length`` a truncated frame, ``id`` the reply on a wrong arbitration ID
+    (on a serial board a flipped bit), ``garbage`` random payload bytes (random bytes on the line)."""
+    kind = "corrupt_frames"
+    keys = ("mode",)
+    mode: str = "garbage"
+
+    @classmethod
+    def parse_values(cls, t) -> dict:
+        return {"mode": t.string("mode", "garbage", choices=CORRUPT_MODES)}
+
+    def corrupt_can(self, msg: can.Message, rng: np.random.Generator) -> can.Message:
+        data = bytes(msg.data)
+        if self.mode == "length":
+            data = data[:3]
+        elif self.mode == "id":
+            return can.Message(arbitration_id=(msg.arbitration_id + 0x55) & 0x7FF, data=data, is_extended_id=False)
+        elif data:  # garbage: random bytes, but never naming the driver (byte 0) as a well-formed reply would
+            data = bytes([data[0] ^ 0xFF]) + rng.integers(0, 256, len(data) - 1, dtype=np.uint8).tobytes()
+        return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
+
+    def corrupt_serial(self, frame: bytes, rng: np.random.Generator) -> bytes:
+        if self.mode == "length":
+            return frame[:len(frame) // 2] + b"\x00"  # a frame cut short: its CRC fails
+        if self.mode == "id":  # a bit flipped in the frame's payload: its CRC fails
+            i = int(rng.integers(1, len(frame) - 1))
+            flipped = frame[i] ^ 0x10
+            return frame[:i] + bytes([flipped or 0x01]) + frame[i + 1:]
+        return rng.integers(1, 256, len(frame) - 1, dtype=np.uint8).tobytes() + b"\x00"  # noise on the line
+
+
+@dataclass(frozen=True, slots=True)
+class StuckEncoder(Fault):
+    """The reported position freezes where it was when the fault began; velocity reads 0."""
+    kind = "stuck_encoder"
+
+    def encoder(self, joint: int, q: float, qd: float, held: dict) -> tuple[float, float]:
+        return held.setdefault(joint, (q, 0.0))
+
+
+@dataclass(frozen=True, slots=True)
+class EncoderJump(Fault):
+    """``jump_rad`` is added to the reported position."""
+    kind = "encoder_jump"
+    keys = ("jump_rad",)
+    jump_rad: float = 0.0
+
+    @classmethod
+    def parse_values(cls, t) -> dict:
+        return {"jump_rad": t.number("jump_rad")}
+
+    def encoder(self, joint: int, q: float, qd: float, held: dict) -> tuple[float, float]:
+        return q + self.jump_rad, qd
+
+
+@dataclass(frozen=True, slots=True)
+class DriverFault(Fault):
+    """``code``: the driver's own error code (0: its generic fault); the driver drops torque."""
+    kind = "driver_fault"
+    keys = ("code",)
+    code: int = 0
+
+    @classmethod
+    def parse_values(cls, t) -> dict:
+        return {"code": t.integer("code", 0, min=0, max=0xFFFFFFFF)}
+
+    def begin(self, plant) -> None:
+        for i, d in enumerate(plant.drivers):
+            if self.on(i):
+                d.fail(self.code)
+
+
+@dataclass(frozen=True, slots=True)
+class BusOff(Fault):
+    """The joint's bus goes silent; behind the plant process, its adapter is unplugged."""
+    kind = "bus_off"
+
+    def silences(self, joints_on_bus: list[int]) -> bool:
+        return self.joint is None or self.joint in joints_on_bus
+
+    def begin(self, plant) -> None:
+        if plant.own_process:
+            for b, bus in enumerate(plant.buses):
+                if self.silences(plant.joints_on_bus[b]):
+                    bus.unplug()
+
+
+@dataclass(frozen=True, slots=True)
+class PlantCrash(Fault):
+    """The plant stops answering; the plant process dies."""
+    kind = "plant_crash"
+
+    def silences(self, joints_on_bus: list[int]) -> bool:
+        return True
+
+    def begin(self, plant) -> None:
+        if plant.own_process:
+            os._exit(70)  # at once, as a crashed simulator would (no cleanup)
+
+
+@dataclass(frozen=True, slots=True)
+class SlowController(Fault):
+    """``extra_s``: each controller update takes that much longer (the host's fault)."""
+    kind = "slow_controller"
+    keys = ("extra_s",)
+    on_host = True
+    extra_s: float = 0.0
+
+    @classmethod
+    def parse_values(cls, t) -> dict:
+        return {"extra_s": t.number("extra_s", min=0.0, strict_min=True)}
+
+    def host_controller(self, controller, period_s: float):
+        return _Slowed(controller, self, period_s)
+
+
+class _Slowed:
+    """A controller taking ``fault.extra_s`` longer per update while the fault is active
+    (its time counted in ticks of ``period_s``)."""
+
+    def __init__(self, inner, fault: SlowController, period_s: float):
+        self.inner, self.fault, self.period_s, self.k = inner, fault, period_s, 0
+        self.internals, self.notify = inner.internals, inner.notify
+
+    def update(self, state, ref):
+        t = self.k * self.period_s
+        self.k += 1
+        if self.fault.active(t):
+            until = time.perf_counter() + self.fault.extra_s
+            while time.perf_counter() < until:  # busy, as a slow computation is
+                pass
+        return self.inner.update(state, ref)
+
+
+#: kind -> class, as ``[[faults]] kind`` names it
+FAULTS: dict[str, type[Fault]] = {c.kind: c for c in (DropReplies, DelayReplies, CorruptFrames, StuckEncoder,
+                                                      EncoderJump, DriverFault, BusOff, PlantCrash, SlowController)}
+
+
+def register_fault(cls: type[Fault]) -> None:
+    """Add a fault kind (a :class:`Fault` subclass with ``kind`` set) for configs loaded after."""
+    if not (isinstance(cls, type) and issubclass(cls, Fault) and isinstance(getattr(cls, "kind", None), str)):
+        raise TypeError(f"{cls!r} is not a Fault subclass with a kind")
+    FAULTS[cls.kind] = cls
+
 
 class FaultInjector:
     """The plant's faults, applied at plant time ``t``; seeded, so runs repeat."""
 
     def __init__(self, faults: list[Fault], seed: int = 0):
-        self.faults = [f for f in faults if f.kind != "slow_controller"]
+        self.faults = [f for f in faults if not f.on_host]
         self.rng = np.random.default_rng(seed)
-        self._stuck: dict[int, tuple[float, float]] = {}  # joint -> (q, qd) reported while stuck
+        self._held = [{} for _ in self.faults]  # each fault's memory (a stuck encoder's reading)
         self._started: set[int] = set()
 
     def __bool__(self) -> bool:
         return bool(self.faults)
 
-    def _active(self, kind: str, t: float, joint: int | None = None):
-        return [f for f in self.faults if f.kind == kind and f.active(t) and (joint is None or f.on(joint))]
+    def _on(self, t: float, joint: int):
+        return [f for f in self.faults if f.active(t) and f.on(joint)]
 
     def starting(self, t: float) -> list[Fault]:
         """Faults that begin at or before ``t`` and have not been announced yet (once each)."""
@@ -99,58 +302,29 @@ class FaultInjector:
 
     def reported_state(self, t: float, joint: int, q: float, qd: float) -> tuple[float, float]:
         """What the joint's encoder reports for the true (q, qd)."""
-        if self._active("stuck_encoder", t, joint):
-            q, qd = self._stuck.setdefault(joint, (q, 0.0))
-        else:
-            self._stuck.pop(joint, None)
-        for f in self._active("encoder_jump", t, joint):
-            q += f.jump_rad
+        for f, held in zip(self.faults, self._held):
+            if f.active(t) and f.on(joint):
+                q, qd = f.encoder(joint, q, qd, held)
         return q, qd
+
+    def silent(self, t: float, joints_on_bus: list[int]) -> bool:
+        """Whether the bus carrying ``joints_on_bus`` is dead (unplugged, or the plant crashed)."""
+        return any(f.active(t) and f.silences(joints_on_bus) for f in self.faults)
 
     def reply(self, t: float, joint: int, msg: can.Message) -> tuple[float, can.Message] | None:
         """(delay [s], frame) to send for a driver's reply, or None if it is lost."""
-        if any(self.rng.random() < f.rate for f in self._active("drop_replies", t, joint)):
+        active = self._on(t, joint)
+        if any(f.drops(self.rng) for f in active):
             return None
-        for f in self._active("corrupt_frames", t, joint):
-            msg = corrupt_can(msg, f.mode, self.rng)
-        return max((f.delay_s for f in self._active("delay_replies", t, joint)), default=0.0), msg
+        for f in active:
+            msg = f.corrupt_can(msg, self.rng)
+        return max((f.reply_delay_s() for f in active), default=0.0), msg
 
     def board_reply(self, t: float, joints: list[int], frame: bytes) -> tuple[float, bytes] | None:
         """As :meth:`reply`, for a serial board's frame carrying ``joints``."""
-        if any(self.rng.random() < f.rate for j in joints for f in self._active("drop_replies", t, j)):
+        if any(f.drops(self.rng) for j in joints for f in self._on(t, j)):
             return None
-        for f in {f for j in joints for f in self._active("corrupt_frames", t, j)}:
-            frame = corrupt_serial(frame, f.mode, self.rng)
-        return max((f.delay_s for j in joints for f in self._active("delay_replies", t, j)), default=0.0), frame
-
-    def bus_silent(self, t: float, joints_on_bus: list[int]) -> bool:
-        return any(f.joint is None or f.joint in joints_on_bus for f in self._active("bus_off", t))
-
-    def crashed(self, t: float) -> bool:
-        return bool(self._active("plant_crash", t))
-
-
-def corrupt_can(msg: can.Message, mode: str, rng: np.random.Generator) -> can.Message:
-    data = bytes(msg.data)
-    if mode == "length":
-        data = data[:3]
-    elif mode == "id":
-        return can.Message(arbitration_id=(msg.arbitration_id + 0x55) & 0x7FF, data=data, is_extended_id=False)
-    else:  # garbage: random bytes, but never naming the driver (byte 0) as a well-formed reply would
-        data = bytes([data[0] ^ 0xFF]) + rng.integers(0, 256, len(data) - 1, dtype=np.uint8).tobytes() if data else data
-    return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
-
-
-def corrupt_serial(frame: bytes, mode: str, rng: np.random.Generator) -> bytes:
-    if mode == "length":
-        return frame[:len(frame) // 2] + b"\x00"  # a frame cut short: its CRC fails
-    if mode == "id":  # a bit flipped in the frame's payload: its CRC fails
-        i = int(rng.integers(1, len(frame) - 1))
-        flipped = frame[i] ^ 0x10
-        return frame[:i] + bytes([flipped or 0x01]) + frame[i + 1:]
-    return rng.integers(1, 256, len(frame) - 1, dtype=np.uint8).tobytes() + b"\x00"  # noise on the line
-
-
-def crash_process() -> None:
-    """The plant process dies at once, as a crashed simulator would (no cleanup)."""
-    os._exit(70)
+        active = list(dict.fromkeys(f for j in joints for f in self._on(t, j)))  # each once, in config order
+        for f in active:
+            frame = f.corrupt_serial(frame, self.rng)
+        return max((f.reply_delay_s() for f in active), default=0.0), frame

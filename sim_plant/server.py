@@ -30,7 +30,7 @@ import numpy as np
 from arm_model.base import ArmModel
 from sim_plant.drivers.base import SimDriver
 from sim_plant.environment import Payload, Wall
-from sim_plant.faults import FaultInjector, crash_process
+from sim_plant.faults import FaultInjector
 from sim_plant.hsp_board import SimHspBoard
 from sim_plant.sensors import SimSensor
 
@@ -80,7 +80,7 @@ class PlantServer:
         self._route = {(self._bus_of[i], cid): i for i, d in enumerate(devices) for cid in d.listen_ids}
         self.boards = dict(boards or {})
         self.faults = faults or FaultInjector([])
-        self._joints_on_bus = [[i for i in range(len(drivers)) if self._bus_of[i] == b] for b in range(len(self.buses))]
+        self.joints_on_bus = [[i for i in range(len(drivers)) if self._bus_of[i] == b] for b in range(len(self.buses))]
         self._delayed: list = []  # heap of (due plant time, sequence, bus, frame)
         self._sequence = itertools.count()
         # (t, q, qd, tau) at the start of every substep, long enough to look back feedback_delay_s
@@ -206,7 +206,7 @@ class PlantServer:
     def _receive(self, msg, b: int = 0):
         """Hand a frame that came on bus ``b`` to its device (drivers, then sensors, or
         the bus's board) at the present plant time; what to answer (for :meth:`_send_reply`) or None."""
-        if self.faults and (self.faults.crashed(self.t) or self.faults.bus_silent(self.t, self._joints_on_bus[b])):
+        if self.faults and self.faults.silent(self.t, self.joints_on_bus[b]):
             return None  # a dead bus (or simulator) takes nothing
         if b in self.boards:
             return b, self.boards[b].receive(*msg, self.t, self.q)
@@ -231,7 +231,7 @@ class PlantServer:
     def _emit(self, b: int, frame, joints: list[int]) -> None:
         """Put a frame (a CAN message, or a board's bytes) on bus ``b`` through the faults of ``joints``."""
         if self.faults:
-            if self.faults.crashed(self.t) or self.faults.bus_silent(self.t, self._joints_on_bus[b]):
+            if self.faults.silent(self.t, self.joints_on_bus[b]):
                 return
             if joints:
                 out = (self.faults.board_reply(self.t, joints, frame) if b in self.boards
@@ -285,19 +285,10 @@ class PlantServer:
         self._send_delayed()
 
     def _start_faults(self) -> None:
-        """Faults that begin now: a driver's own fault, a plant process dying or unplugged."""
+        """Faults that begin now do what they do once (a driver's own fault, a plant process dying or unplugged)."""
         for f in self.faults.starting(self.t):
             self._event("fault_injected", f"{f.kind}" + ("" if f.joint is None else f" on joint {f.joint}"))
-            if f.kind == "driver_fault":
-                for i, d in enumerate(self.drivers):
-                    if f.on(i):
-                        d.fail(f.code)
-            elif f.kind == "plant_crash" and self.own_process:
-                crash_process()
-            elif f.kind == "bus_off" and self.own_process:
-                for b, bus in enumerate(self.buses):
-                    if f.joint is None or f.joint in self._joints_on_bus[b]:
-                        bus.unplug()
+            f.begin(self)
 
     def _next_cyclic_s(self) -> float:
         return min((d.next_cyclic_s() for _, d in self._cyclic_drivers), default=math.inf)

@@ -7,7 +7,7 @@ from firmware_bridge.protocols import PROTOCOLS
 from hil.config_reference import DOCS_PAGE, collect, in_docs, reference, shipped_configs
 from hil.controllers import CONTROLLERS
 from hil.trajectories import TRAJECTORIES
-from sim_plant.faults import FAULT_KINDS, KIND_KEYS
+from sim_plant.faults import FAULTS
 
 from conftest import ROOT
 
@@ -22,8 +22,8 @@ def test_every_registered_kind_is_reached():
     contexts = {context for _, context in spec}
     assert set(CONTROLLERS) <= contexts and set(TRAJECTORIES) <= contexts
     assert set(PROTOCOLS) <= contexts  # each protocol's own keys
-    assert set(KIND_KEYS) <= contexts and {"faults[].kind"} <= {path for path, _ in spec}
-    assert set(FAULT_KINDS) == spec[("faults[].kind", None)]["choices"]
+    assert {kind for kind, cls in FAULTS.items() if cls.keys} <= contexts
+    assert set(FAULTS) == spec[("faults[].kind", None)]["choices"]
 
 
 def test_what_a_validator_checks_is_what_the_reference_says():

@@ -40,8 +40,8 @@ def test_fault_row(results, name):
 
 
 def test_the_matrix_covers_every_fault_kind():
-    from sim_plant.faults import FAULT_KINDS
-    assert {row.fault["kind"] for row in fault_matrix.ROWS} == set(FAULT_KINDS)
+    from sim_plant.faults import FAULTS
+    assert {row.fault["kind"] for row in fault_matrix.ROWS} == set(FAULTS)
 
 
 def test_fault_config_errors():
@@ -58,3 +58,45 @@ def test_fault_config_errors():
         load_config(pd, ["faults=[{kind='drop_replies', start_s=1, rate=2}]"])
     with pytest.raises(ConfigError, match=r"faults\[0\]\.kind: 'bus_off' is injected by the simulated plant"):
         load_config(CONFIGS / "hardware" / "ak70_two_joint.toml", ["faults=[{kind='bus_off', start_s=1}]"])
+
+
+def test_a_fault_kind_is_one_class(tmp_path, monkeypatch):
+    """A kind of one's own (its keys and its effect in one Fault subclass, registered)
+    parses, acts on what the encoder reports, and shows in the log as the host sees it."""
+    from dataclasses import dataclass
+
+    import numpy as np
+
+    from hil.config import ConfigError, load_config
+    from hil.log_reader import read_log
+    from hil.runner import run
+    from sim_plant import faults
+    from conftest import CONFIGS
+
+    @dataclass(frozen=True, slots=True)
+    class EncoderOffset(faults.Fault):
+        kind = "encoder_offset"
+        keys = ("offset_rad",)
+        offset_rad: float = 0.0
+
+        @classmethod
+        def parse_values(cls, t):
+            return {"offset_rad": t.number("offset_rad", min=-1.0, max=1.0)}
+
+        def encoder(self, joint, q, qd, held):
+            return q + self.offset_rad, qd
+
+    monkeypatch.setitem(faults.FAULTS, "encoder_offset", EncoderOffset)
+    with pytest.raises(ConfigError, match=r"faults\[0\]\.offset_rad: must be <= 1, got 3"):
+        load_config(CONFIGS / "two_link_pd.toml", ["faults=[{kind='encoder_offset', start_s=0, offset_rad=3}]"])
+    over = ["loop.duration_s=0.3", "faults=[{kind='encoder_offset', joint='elbow', start_s=0.1, offset_rad=0.01}]"]
+    q = {}
+    for name, o in (("clean", over[:1]), ("offset", over)):
+        q[name] = read_log(run(load_config(CONFIGS / "two_link_pd.toml", o), tmp_path / f"{name}.mcap").log_path
+                           ).topics["/joint_state"]["position_rad"]
+    # before the fault the runs agree; at its first tick the elbow reads 0.01 rad more
+    # than the clean run did (the arm has not had time to react), the shoulder the same
+    k = 100  # tick 100 (t = 0.1 s) reads the reply the plant sampled then
+    np.testing.assert_array_equal(q["clean"][:k], q["offset"][:k])
+    assert q["offset"][k, 1] - q["clean"][k, 1] == pytest.approx(0.01, abs=1e-3)
+    assert q["offset"][k, 0] == pytest.approx(q["clean"][k, 0], abs=1e-4)
