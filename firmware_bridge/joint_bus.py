@@ -27,8 +27,10 @@ MAX_FAILED_TICKS = 3
 class JointBus(JointLink):
     """Motor drivers and sensor nodes (anything with ``reply_ids`` and ``parse``) on one bus."""
 
-    def __init__(self, bus: can.BusABC, drivers: Sequence[MotorDriver], sensors: Sequence = (), name: str = "can0"):
+    def __init__(self, bus: can.BusABC, drivers: Sequence[MotorDriver], sensors: Sequence = (), name: str = "can0",
+                 owns_bus: bool = False):
         self.bus = bus
+        self.owns_bus = owns_bus  # close() shuts the python-can bus down
         self.name = name
         self.drivers = list(drivers)
         self.sensors = list(sensors)
@@ -160,3 +162,7 @@ class JointBus(JointLink):
     def counters(self) -> dict[str, int]:
         return {"unexpected_frames": self.unexpected_frames, "error_frames": self.error_frames,
                 "send_errors": self.send_errors}
+
+    def close(self) -> None:
+        if self.owns_bus:
+            self.bus.shutdown()

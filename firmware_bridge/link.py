@@ -79,3 +79,6 @@ class JointLink(ABC):
     def counters(self) -> dict[str, int]:
         """Counts worth reporting at the end of a run (unexpected frames, send errors)."""
         return {"unexpected_frames": self.unexpected_frames}
+
+    def close(self) -> None:
+        """Release the port (after :meth:`stop`). May raise the transport's errors."""

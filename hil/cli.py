@@ -14,10 +14,9 @@ from pathlib import Path
 import can
 
 from firmware_bridge.link import BusFault
-from firmware_bridge.serial_board import serial_load
 from firmware_bridge.transport import BusOpenError
 from hil.analysis import LogError, analyze
-from hil.config import SERIAL_BOARD, ConfigError, bus_load_of, load_config, run_overrides
+from hil.config import ConfigError, load_config, run_overrides
 from hil.errors import InputError, LogLost, RunStopped
 
 
@@ -79,16 +78,7 @@ def cmd_run(args) -> int:
     cfg = load_config(args.config, [*args.set, *run_overrides(args.clock, args.duration)])
     lines = []
     for bus in cfg.buses:
-        joints = sum(j.bus == bus.name for j in cfg.joints)
-        if bus.interface == SERIAL_BOARD:
-            lines.append(f"board {bus.name} ({bus.channel}): {joints} joints at {cfg.loop.rate_hz:g} Hz: "
-                         f"{100 * serial_load(joints, cfg.loop.rate_hz, bus.bitrate):.0f}% of {bus.bitrate} baud")
-            continue
-        load = bus_load_of(bus, cfg.loop, cfg.joints, cfg.sensors)
-        sensors = sum(s.bus == bus.name for s in cfg.sensors)
-        lines.append(f"bus {bus.name} ({bus.interface}:{bus.channel}): {joints} joints, {sensors} sensors at "
-                     f"{cfg.loop.rate_hz:g} Hz: {load.bits_per_tick * cfg.loop.rate_hz / 1e3:.0f} kbit/s worst case, "
-                     f"{100 * load.load:.0f}% of {bus.bitrate / 1e6:g} Mbit/s")
+        lines.append(bus.link.summary(bus, cfg.loop.rate_hz, *cfg.on_bus(bus)))
     def announce(live_url: str | None) -> None:
         live = [f"live view for Foxglove at {live_url} (open a Foxglove WebSocket connection)"] if live_url else []
         print("\n".join(lines + live), file=sys.stderr, flush=True)

@@ -18,15 +18,13 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import can
 import numpy as np
 
 from arm_model import MODELS, ArmModel, Link
-from firmware_bridge.bus_budget import MAX_LOAD, BusLoad, bus_load, frame_bits
 from firmware_bridge.protocols import PROTOCOLS, MotorDriver
 from firmware_bridge.protocols.force_sensor import ForceSensor
-from firmware_bridge.serial_board import HspJoint, serial_load
 from hil.controllers import CONTROLLERS, Controller, ControllerContext
+from hil.links import BusConfig, interfaces, kind_of
 from hil.plugins import load_plugin, registered
 from hil.safety import SafetyConfig
 from hil.table import ConfigError, Table
@@ -34,7 +32,6 @@ from hil.trajectories import TRAJECTORIES, Trajectory
 
 CLOCKS = ("lockstep", "realtime")
 MAX_CONFIG_BYTES = 1 << 20  # a config is text a person wrote; anything larger is a wrong file
-SERIAL_BOARD = "hsp"  # [bus] interface of an HSP board on a serial port
 STOP_ACTIONS = ("zero_torque", "damping")
 
 
@@ -94,15 +91,6 @@ class PlantConfig:
             return UrdfArm.from_urdf(u.path, u.joint_names, self.gravity, u.viscous, u.coulomb,
                                      self.coulomb_velocity_rad_s, tip_frame=u.tip_frame, task_axes=u.task_axes)
         return MODELS[self.model](self.links, self.gravity, self.coulomb_velocity_rad_s)
-
-
-@dataclass(frozen=True)
-class BusConfig:
-    name: str
-    interface: str
-    channel: str | int
-    bitrate: int
-    key: str  # where it is configured ("bus" or "buses[i]"), for error messages
 
 
 @dataclass(frozen=True)
@@ -180,6 +168,10 @@ class Config:
     def model(self):
         """The configured arm model (the plant's, and the model-based controllers' nominal one)."""
         return self.controller_context.model
+
+    def on_bus(self, bus: BusConfig) -> tuple[list[JointConfig], list[SensorConfig]]:
+        """The joints and the sensors on ``bus``, in config order."""
+        return [j for j in self.joints if j.bus == bus.name], [s for s in self.sensors if s.bus == bus.name]
 
     def build_controller(self) -> Controller:
         """A fresh controller of ``[controller]`` (its estimates and integrators at their start)."""
@@ -270,26 +262,16 @@ def parse_config(raw: dict, source: Path, spec: dict | None = None) -> Config:
     for bus in buses:
         on_bus = [(t, j) for t, j in zip(joint_tables, joints) if j.bus == bus.name]
         sensors_on_bus = [(t, s) for t, s in zip(sensor_tables, sensors) if s.bus == bus.name]
-        if bus.interface == SERIAL_BOARD:
-            _check_board(root, bus, loop, on_bus, sensors_on_bus)
-            continue
-        _check_ids(bus, on_bus, sensors_on_bus)
-        _check_bus_budget(root, bus, loop, [j for _, j in on_bus], [s for _, s in sensors_on_bus])
+        bus.link.check(root, bus, loop.rate_hz, on_bus, sensors_on_bus)
     plant = _plant(root.table("plant", required=True), n, names, source)
     if plant.simulated:
         _check_sim_twins(joint_tables, joints)
         _check_start_state(root, plant, joints)
     if plant.urdf is not None:
         joints = _with_urdf_limits(plant, joints, joint_tables)
-    # A simulated plant answers on an in-process bus ('inproc', firmware_bridge.inproc_bus, or
-    # python-can's 'virtual'), on a kernel vcan ('socketcan'), behind its process's SLCAN
-    # adapters, or as a serial board.
-    wanted = ("slcan",) if plant.process else ("inproc", "virtual", "socketcan")
-    for bus in buses:
-        if plant.simulated and bus.interface not in (*wanted, SERIAL_BOARD):
-            where = ("in its own process sits behind an 'slcan' adapter" if plant.process
-                     else "runs on the 'inproc' or 'virtual' interface (or 'socketcan' on a vcan)")
-            raise root.error(f"{bus.key}.interface", f"a simulated plant {where}, got {bus.interface!r}")
+    if plant.simulated:
+        for bus in buses:
+            bus.link.check_simulated(root, bus, plant.process)
     if plant.process and loop.clock != "realtime":
         raise root.error("loop.clock", "a plant process runs in real time: use clock = \"realtime\"")
 
@@ -324,11 +306,9 @@ def parse_config(raw: dict, source: Path, spec: dict | None = None) -> Config:
 
 
 def _feedback_period_ticks(loop: LoopConfig, buses: list[BusConfig], joints: list[JointConfig]) -> np.ndarray:
-    """Ticks between fresh readings, per joint (an HSP board answers every command)."""
-    rate = loop.rate_hz
-    serial = {b.name for b in buses if b.interface == SERIAL_BOARD}
-    return np.array([1 if j.bus in serial else max(1, math.ceil(j.driver().feedback_period_s(rate) * rate - 1e-9))
-                     for j in joints])
+    """Ticks between fresh readings, per joint, as its link kind tells them."""
+    link = {b.name: b.link for b in buses}
+    return np.array([link[j.bus].feedback_period_ticks(j, loop.rate_hz) for j in joints])
 
 
 def _check_sim_twins(tables: list[Table], joints: list[JointConfig]) -> None:
@@ -491,15 +471,13 @@ def _buses(root: Table, source: str) -> list[BusConfig]:
 
 
 def _bus(t: Table, key: str) -> BusConfig:
-    interface = t.string("interface", "inproc", choices=[*can.VALID_INTERFACES, SERIAL_BOARD])
-    name = t.string("name", ("board0" if interface == SERIAL_BOARD else "can0") if key == "bus" else None)
+    """A bus's keys, read by its link kind (hil.links), which its interface names."""
+    interface = t.string("interface", "inproc", choices=interfaces())
+    link = kind_of(interface)
+    name = t.string("name", link.default_bus_name if key == "bus" else None)
     if name is None:
         raise t.error("name", "missing (required): joints choose their bus by name")
-    if interface == SERIAL_BOARD:  # a serial port; its speed is a baud rate
-        cfg = BusConfig(name, interface, t.string("channel"), t.integer("baudrate", 1_000_000, min=1200, max=12_000_000), key)
-    else:
-        cfg = BusConfig(name, interface, t.string_or_integer("channel", "hil0"),
-                        t.integer("bitrate", 1_000_000, min=10_000, max=8_000_000), key)
+    cfg = link.parse_bus(t, name, interface, key)
     t.done()
     return cfg
 
@@ -515,21 +493,8 @@ def _bus_of(t: Table, buses: list[BusConfig]) -> str:
 def _joint(t: Table, buses: list[BusConfig], before: list[JointConfig]) -> JointConfig:
     name = t.string("name")
     bus = _bus_of(t, buses)
-    if next(b for b in buses if b.name == bus).interface == SERIAL_BOARD:
-        protocol = t.string("protocol", "hsp", choices=("hsp",))
-        cls = HspJoint  # a board's joints are, in config order, its joints 0, 1, ...; ``can_id`` keeps the index
-        can_id = sum(j.bus == bus for j in before)
-        if can_id > cls.can_id_range[1]:
-            raise t.error("bus", f"board {bus!r} has at most {cls.can_id_range[1] + 1} joints")
-    else:
-        protocol = registered(t, "protocol", PROTOCOLS, "hil.protocols", MotorDriver, "mit")
-        cls = PROTOCOLS[protocol]
-        can_id = t.integer("can_id", min=0, max=0x7FF)
-        lo, hi = cls.can_id_range
-        if not lo <= can_id <= hi:
-            why = f" ({cls.can_id_range_why})" if cls.can_id_range_why else ""
-            raise t.error("can_id", f"must be >= {lo}, got {can_id}" if can_id < lo
-                          else f"must be <= {hi}, got {can_id}{why}")
+    link_bus = next(b for b in buses if b.name == bus)
+    protocol, cls, can_id = link_bus.link.parse_joint(t, link_bus, sum(j.bus == bus for j in before))
     t.context = protocol  # the protocol's own keys (the reference lists them under it)
     params = cls.parse_params(t)
     t.context = None
@@ -577,78 +542,6 @@ def _check_soft_dampers(joints, tables, model, dt: float, plant: PlantConfig) ->
 
 def _or(value, default):
     return default if value is None else value
-
-
-def _check_board(root: Table, bus: BusConfig, loop: LoopConfig, joints, sensors) -> None:
-    """A serial board: no CAN sensors, and a line fast enough for its STATE frames."""
-    for t, _ in sensors:
-        raise t.error("bus", f"bus {bus.name!r} is a serial board; sensors need a CAN bus")
-    n = len(joints)
-    load = serial_load(n, loop.rate_hz, bus.bitrate)
-    if load > MAX_LOAD:
-        fits = int(MAX_LOAD / serial_load(n, 1.0, bus.bitrate))
-        raise root.error(bus.key, f"{bus.name} ({bus.channel}): {n} joints at {loop.rate_hz:g} Hz need "
-                                  f"{100 * load:.0f}% of {bus.bitrate} baud (limit {100 * MAX_LOAD:.0f}%): lower "
-                                  f"loop.rate_hz to {fits} Hz or less, or raise the baud rate")
-
-
-def _check_ids(bus: BusConfig, joints: list[tuple[Table, JointConfig]], sensors: list[tuple[Table, SensorConfig]]) -> None:
-    """On one bus: every command ID belongs to one device, and no device replies on
-    another's command ID (its replies would reach that device as commands). Reply IDs
-    are shared only by drivers that name themselves in the payload (MIT's master ID)."""
-    commands: dict[int, str] = {}
-    replies: dict[int, tuple[str, type | None]] = {}
-    devices = [(t, f"joint {j.name!r}", j.driver()) for t, j in joints]
-    devices += [(t, f"sensor {s.name!r}", s.device()) for t, s in sensors]
-    for t, label, d in devices:
-        for cid in sorted(d.command_ids):
-            if cid in commands:
-                raise t.error("can_id", f"duplicate CAN ID {cid:#x} ({commands[cid]} has it)")
-            commands[cid] = label
-    for t, label, d in devices:
-        shared = type(d) if d.shares_reply_ids else None
-        for rid in sorted(d.reply_ids):
-            if rid in commands:
-                raise t.error(d.reply_id_key, f"{rid:#x} is the CAN ID of {commands[rid]}")
-            if rid in replies and (shared is None or replies[rid][1] is not shared):
-                raise t.error(d.reply_id_key, f"replies on {rid:#x} could not be told from {replies[rid][0]}'s")
-            replies.setdefault(rid, (label, shared))
-    named: dict[tuple, JointConfig] = {}  # drivers sharing a reply ID are told apart by their replies' tag
-    for t, j in joints:
-        d = j.driver()
-        if not d.shares_reply_ids:
-            continue
-        for rid in sorted(d.reply_ids):
-            twin = named.setdefault((type(d), rid, d.reply_tag(j.can_id)), j)
-            if twin is not j:
-                raise t.error("can_id", f"{j.can_id:#x} is named {d.reply_tag(j.can_id):#x} in its replies, as joint "
-                                        f"{twin.name!r} ({twin.can_id:#x}) is, on the same {d.reply_id_key}: "
-                                        f"their replies could not be told apart")
-
-
-def bus_load_of(bus: BusConfig, loop: LoopConfig, joints: list[JointConfig], sensors: list[SensorConfig]) -> BusLoad:
-    """Worst-case load of ``bus`` by those of ``joints`` and ``sensors`` that are on it."""
-    joints = [j for j in joints if j.bus == bus.name]
-    sensors = [s for s in sensors if s.bus == bus.name]
-    frames = [d for j in joints for d in j.driver().frames_at(loop.rate_hz)]
-    frames += [d for _ in sensors for d in ForceSensor.frames_per_tick]
-    return bus_load(frames, loop.rate_hz, bus.bitrate)
-
-
-def _check_bus_budget(root: Table, bus: BusConfig, loop: LoopConfig, joints, sensors) -> None:
-    """Refuse, before anything moves, a bus the loop would load beyond MAX_LOAD (worst case)."""
-    load = bus_load_of(bus, loop, joints, sensors)
-    if load.load <= MAX_LOAD:
-        return
-    if not joints:
-        return
-    per_joint = max(sum(frame_bits(d) for d in j.driver().frames_at(loop.rate_hz)) for j in joints)
-    sensor_bits = sum(frame_bits(d) for _ in sensors for d in ForceSensor.frames_per_tick)
-    fits = max(0, int((MAX_LOAD * bus.bitrate / loop.rate_hz - sensor_bits) // per_joint))
-    raise root.error(bus.key, f"{bus.name} ({bus.interface}:{bus.channel}): {len(joints)} joints at {loop.rate_hz:g} Hz need "
-                            f"{load.bits_per_tick * loop.rate_hz / 1e6:.3g} Mbit/s worst case, {100 * load.load:.0f}% "
-                            f"of {bus.bitrate / 1e6:g} Mbit/s (limit {100 * MAX_LOAD:.0f}%): lower loop.rate_hz to "
-                            f"{load.max_rate_hz:.0f} Hz or less, or put at most {fits} joints on this bus and the others on more [[buses]]")
 
 
 def _sensor(t: Table, buses: list[BusConfig]) -> SensorConfig:

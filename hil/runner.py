@@ -19,13 +19,10 @@ import serial
 import orjson
 from mcap.reader import make_reader
 
-from firmware_bridge.joint_bus import JointBus
-from firmware_bridge.transport import open_can_bus
 from hil.arm import ArmIO
 from hil.clock import LockstepClock, RealtimeClock, measure_floor
 from hil.errors import InputError, RunStopped
-from firmware_bridge.serial_board import SerialBoardLink
-from hil.config import SERIAL_BOARD, Config, ConfigError
+from hil.config import Config, ConfigError
 from hil.log import TICK_TOPIC, LogWriterError, McapLog
 from hil.log_writer import RingLog
 from hil.loop import LoopResult, run_loop
@@ -331,16 +328,9 @@ def _open_wire(cfg: Config, stack: contextlib.ExitStack):
     process = sim.process if sim is not None else None
     links = []
     for b, channel in zip(cfg.buses, channels):
-        joints = [j for j in cfg.joints if j.bus == b.name]
-        if b.interface == SERIAL_BOARD:
-            link = SerialBoardLink(channel, b.bitrate, len(joints), b.name)
-            stack.callback(_close_quietly, link.close)
-        else:
-            interface = sim.host_interface if sim is not None and sim.host_interface else b.interface
-            bus = open_can_bus(interface, channel, b.bitrate, **({"sleep_after_open": 0} if process else {}))
-            stack.callback(_close_quietly, bus.shutdown)
-            link = JointBus(bus, [j.driver() for j in joints], [s.device() for s in cfg.sensors if s.bus == b.name],
-                            b.name)
+        link = b.link.open(b, channel, *cfg.on_bus(b), interface=sim.host_interface if sim is not None else None,
+                           plant_process=process is not None)
+        stack.callback(_close_quietly, link.close)
         links.append(link)
     return links, sim.plant() if sim is not None else None, process
 

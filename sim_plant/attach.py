@@ -11,7 +11,6 @@ import os
 from dataclasses import dataclass
 
 from firmware_bridge.transport import open_can_bus
-from hil.config import SERIAL_BOARD
 from sim_plant.drivers import SIM_DRIVERS
 from sim_plant.faults import FaultInjector
 from sim_plant.hsp_board import HspDevicePort, SimHspBoard
@@ -44,7 +43,7 @@ def attach(cfg, stack: contextlib.ExitStack) -> Attached:
     a plant process behind pseudo-terminals (``[plant] process = true``), or, in process,
     a device end per bus (a pty for a serial board, the configured CAN interface for a
     bus). ``stack`` closes all of it."""
-    kinds = ["hsp" if b.interface == SERIAL_BOARD else "can" for b in cfg.buses]
+    kinds = [b.kind for b in cfg.buses]  # hil.links: "can" or "hsp"
     if cfg.plant.process:
         process = PlantProcess(lambda device_buses: build_plant(cfg, device_buses), kinds)
         stack.callback(process.close)
@@ -73,7 +72,7 @@ def build_plant(cfg, plant_buses: list) -> PlantServer:
     bus_of = [names.index(j.bus) for j in cfg.joints] + [names.index(s.bus) for s in cfg.sensors]
     boards = {}
     for k, b in enumerate(cfg.buses):
-        if b.interface == SERIAL_BOARD:
+        if b.kind == "hsp":
             on = [i for i, j in enumerate(cfg.joints) if j.bus == b.name]
             boards[k] = SimHspBoard([drivers[i] for i in on], on, min(cfg.joints[i].command_timeout_s for i in on),
                                     name=f"sim-{b.name}")

@@ -36,15 +36,9 @@ def test_seven_mit_joints_at_1khz_on_one_classical_bus_are_refused(tmp_path):
 
 
 def test_the_shipped_configs_fit(tmp_path):
-    from firmware_bridge.serial_board import serial_load
-    from hil.config import SERIAL_BOARD, bus_load_of
     paths = sorted(CONFIGS.rglob("*.toml"))
     assert len(paths) >= 10
     for path in paths:
         cfg = load_config(path)
         for bus in cfg.buses:
-            if bus.interface == SERIAL_BOARD:
-                load = serial_load(sum(j.bus == bus.name for j in cfg.joints), cfg.loop.rate_hz, bus.bitrate)
-            else:
-                load = bus_load_of(bus, cfg.loop, cfg.joints, cfg.sensors).load
-            assert load <= 0.8, (path, bus.name)
+            assert bus.link.load(bus, cfg.loop.rate_hz, *cfg.on_bus(bus)) <= 0.8, (path, bus.name)

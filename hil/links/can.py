@@ -1,0 +1,127 @@
+"""A CAN bus of motor drivers and sensor nodes, opened through python-can."""
+from __future__ import annotations
+
+import math
+
+import can
+
+from firmware_bridge.bus_budget import MAX_LOAD, BusLoad, bus_load, frame_bits
+from firmware_bridge.joint_bus import JointBus
+from firmware_bridge.protocols import PROTOCOLS, MotorDriver
+from firmware_bridge.protocols.force_sensor import ForceSensor
+from firmware_bridge.transport import open_can_bus
+from hil.links.base import BusConfig, LinkKind
+from hil.plugins import registered
+
+
+class CanLink(LinkKind):
+    """``interface``: any python-can interface; ``channel``; ``bitrate`` [bit/s]. Each joint
+    names its ``protocol`` and ``can_id``; the protocol's codec owns the ID rules."""
+
+    name = "can"
+    default_bus_name = "can0"
+
+    def interfaces(self):
+        return can.VALID_INTERFACES
+
+    def parse_bus(self, t, name: str, interface: str, key: str) -> BusConfig:
+        return BusConfig(name, interface, t.string_or_integer("channel", "hil0"),
+                         t.integer("bitrate", 1_000_000, min=10_000, max=8_000_000), key, self)
+
+    def parse_joint(self, t, bus: BusConfig, index_on_bus: int) -> tuple[str, type, int]:
+        protocol = registered(t, "protocol", PROTOCOLS, "hil.protocols", MotorDriver, "mit")
+        cls = PROTOCOLS[protocol]
+        can_id = t.integer("can_id", min=0, max=0x7FF)
+        lo, hi = cls.can_id_range
+        if not lo <= can_id <= hi:
+            why = f" ({cls.can_id_range_why})" if cls.can_id_range_why else ""
+            raise t.error("can_id", f"must be >= {lo}, got {can_id}" if can_id < lo
+                          else f"must be <= {hi}, got {can_id}{why}")
+        return protocol, cls, can_id
+
+    def check(self, root, bus: BusConfig, rate_hz: float, joints: list, sensors: list) -> None:
+        _check_ids(joints, sensors)
+        _check_budget(root, bus, rate_hz, [j for _, j in joints], [s for _, s in sensors])
+
+    def check_simulated(self, root, bus: BusConfig, plant_process: bool) -> None:
+        # A simulated plant answers on an in-process bus ('inproc', firmware_bridge.inproc_bus, or
+        # python-can's 'virtual'), on a kernel vcan ('socketcan'), or behind its process's SLCAN adapters.
+        wanted = ("slcan",) if plant_process else ("inproc", "virtual", "socketcan")
+        if bus.interface not in wanted:
+            where = ("in its own process sits behind an 'slcan' adapter" if plant_process
+                     else "runs on the 'inproc' or 'virtual' interface (or 'socketcan' on a vcan)")
+            raise root.error(f"{bus.key}.interface", f"a simulated plant {where}, got {bus.interface!r}")
+
+    def load(self, bus: BusConfig, rate_hz: float, joints: list, sensors: list) -> float:
+        return _bus_load(bus, rate_hz, joints, sensors).load
+
+    def summary(self, bus: BusConfig, rate_hz: float, joints: list, sensors: list) -> str:
+        load = _bus_load(bus, rate_hz, joints, sensors)
+        return (f"bus {bus.name} ({bus.interface}:{bus.channel}): {len(joints)} joints, {len(sensors)} sensors at "
+                f"{rate_hz:g} Hz: {load.bits_per_tick * rate_hz / 1e3:.0f} kbit/s worst case, "
+                f"{100 * load.load:.0f}% of {bus.bitrate / 1e6:g} Mbit/s")
+
+    def feedback_period_ticks(self, joint, rate_hz: float) -> int:
+        return max(1, math.ceil(joint.driver().feedback_period_s(rate_hz) * rate_hz - 1e-9))
+
+    def open(self, bus: BusConfig, channel, joints: list, sensors: list, interface: str | None = None,
+             plant_process: bool = False) -> JointBus:
+        # A plant process's SLCAN adapters are ptys: no adapter to wait for after opening.
+        wire = open_can_bus(interface or bus.interface, channel, bus.bitrate,
+                            **({"sleep_after_open": 0} if plant_process else {}))
+        return JointBus(wire, [j.driver() for j in joints], [s.device() for s in sensors], bus.name, owns_bus=True)
+
+
+def _bus_load(bus: BusConfig, rate_hz: float, joints: list, sensors: list) -> BusLoad:
+    frames = [d for j in joints for d in j.driver().frames_at(rate_hz)]
+    frames += [d for _ in sensors for d in ForceSensor.frames_per_tick]
+    return bus_load(frames, rate_hz, bus.bitrate)
+
+
+def _check_budget(root, bus: BusConfig, rate_hz: float, joints: list, sensors: list) -> None:
+    """Refuse, before anything moves, a bus the loop would load beyond MAX_LOAD (worst case)."""
+    load = _bus_load(bus, rate_hz, joints, sensors)
+    if load.load <= MAX_LOAD or not joints:
+        return
+    per_joint = max(sum(frame_bits(d) for d in j.driver().frames_at(rate_hz)) for j in joints)
+    sensor_bits = sum(frame_bits(d) for _ in sensors for d in ForceSensor.frames_per_tick)
+    fits = max(0, int((MAX_LOAD * bus.bitrate / rate_hz - sensor_bits) // per_joint))
+    raise root.error(bus.key, f"{bus.name} ({bus.interface}:{bus.channel}): {len(joints)} joints at {rate_hz:g} Hz need "
+                              f"{load.bits_per_tick * rate_hz / 1e6:.3g} Mbit/s worst case, {100 * load.load:.0f}% "
+                              f"of {bus.bitrate / 1e6:g} Mbit/s (limit {100 * MAX_LOAD:.0f}%): lower loop.rate_hz to "
+                              f"{load.max_rate_hz:.0f} Hz or less, or put at most {fits} joints on this bus and the "
+                              f"others on more [[buses]]")
+
+
+def _check_ids(joints: list, sensors: list) -> None:
+    """On one bus: every command ID belongs to one device, and no device replies on
+    another's command ID (its replies would reach that device as commands). Reply IDs
+    are shared only by drivers that name themselves in the payload (MIT's master ID)."""
+    commands: dict[int, str] = {}
+    replies: dict[int, tuple[str, type | None]] = {}
+    devices = [(t, f"joint {j.name!r}", j.driver()) for t, j in joints]
+    devices += [(t, f"sensor {s.name!r}", s.device()) for t, s in sensors]
+    for t, label, d in devices:
+        for cid in sorted(d.command_ids):
+            if cid in commands:
+                raise t.error("can_id", f"duplicate CAN ID {cid:#x} ({commands[cid]} has it)")
+            commands[cid] = label
+    for t, label, d in devices:
+        shared = type(d) if d.shares_reply_ids else None
+        for rid in sorted(d.reply_ids):
+            if rid in commands:
+                raise t.error(d.reply_id_key, f"{rid:#x} is the CAN ID of {commands[rid]}")
+            if rid in replies and (shared is None or replies[rid][1] is not shared):
+                raise t.error(d.reply_id_key, f"replies on {rid:#x} could not be told from {replies[rid][0]}'s")
+            replies.setdefault(rid, (label, shared))
+    named: dict[tuple, object] = {}  # drivers sharing a reply ID are told apart by their replies' tag
+    for t, j in joints:
+        d = j.driver()
+        if not d.shares_reply_ids:
+            continue
+        for rid in sorted(d.reply_ids):
+            twin = named.setdefault((type(d), rid, d.reply_tag(j.can_id)), j)
+            if twin is not j:
+                raise t.error("can_id", f"{j.can_id:#x} is named {d.reply_tag(j.can_id):#x} in its replies, as joint "
+                                        f"{twin.name!r} ({twin.can_id:#x}) is, on the same {d.reply_id_key}: "
+                                        f"their replies could not be told apart")
