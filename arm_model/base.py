@@ -58,6 +58,8 @@ class ArmModel(ABC):
     n: int
     #: Cartesian axes of the end effector (0: the model has no task-space kinematics)
     task_dims: int = 0
+    #: the arm moves in its base's x-y plane (the closed-form arms), gravity along -y
+    planar: bool = False
 
     def __init__(self, links: list[Link], gravity_m_s2: float, coulomb_velocity_rad_s: float = 0.01):
         if len(links) != self.n:
@@ -118,6 +120,13 @@ class ArmModel(ABC):
         lo, hi = self.position_range()
         return np.random.default_rng(seed).uniform(lo, hi, size=(count, self.n))
 
+    def link_frames(self, q: np.ndarray) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+        """The arm's frames at ``q``, for drawing it: (parent, child, the child's origin in the
+        parent's frame [m], its rotation as a unit quaternion (x, y, z, w)), each parent
+        before its children, the root frame ``"base"``. A planar model (``planar``) lies in
+        the x-y plane of its base, gravity along -y."""
+        raise NotImplementedError(f"{type(self).__name__} has no kinematics to draw")
+
     def tip_position(self, q: np.ndarray) -> np.ndarray:
         """End-effector position x [m] (models with task_dims > 0)."""
         raise NotImplementedError(f"{type(self).__name__} has no task-space kinematics")
@@ -159,3 +168,8 @@ class ArmModel(ABC):
     def energy(self, q: np.ndarray, qd: np.ndarray) -> float:
         """Total mechanical energy [J]."""
         return self.kinetic_energy(q, qd) + self.potential_energy(q)
+
+
+def z_rotation(angle_rad: float) -> np.ndarray:
+    """The unit quaternion (x, y, z, w) of a rotation by ``angle_rad`` about z."""
+    return np.array([0.0, 0.0, math.sin(0.5 * angle_rad), math.cos(0.5 * angle_rad)])

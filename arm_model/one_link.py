@@ -8,11 +8,12 @@ import math
 
 import numpy as np
 
-from arm_model.base import ArmModel, Link
+from arm_model.base import ArmModel, Link, z_rotation
 
 
 class OneLink(ArmModel):
     n = 1
+    planar = True
 
     def __init__(self, links: list[Link], gravity_m_s2: float, coulomb_velocity_rad_s: float = 0.01):
         super().__init__(links, gravity_m_s2, coulomb_velocity_rad_s)
@@ -34,6 +35,10 @@ class OneLink(ArmModel):
 
     def acceleration(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
         return (tau - self.friction_torque(qd) - self.gravity_torque(q)) / self._H[0, 0]
+
+    def link_frames(self, q: np.ndarray) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+        return [("base", "link1", np.zeros(3), z_rotation(q[0])),
+                ("link1", "tip", np.array([self.links[0].length, 0.0, 0.0]), z_rotation(0.0))]
 
     def rk4_stepper(self):
         """:meth:`acceleration` and RK4 in plain floats (the numpy path's operations, in its order;

@@ -16,12 +16,13 @@ import math
 
 import numpy as np
 
-from arm_model.base import ArmModel, Link
+from arm_model.base import ArmModel, Link, z_rotation
 
 
 class TwoLink(ArmModel):
     n = 2
     task_dims = 2
+    planar = True
 
     def __init__(self, links: list[Link], gravity_m_s2: float, coulomb_velocity_rad_s: float = 0.01):
         super().__init__(links, gravity_m_s2, coulomb_velocity_rad_s)
@@ -148,6 +149,12 @@ class TwoLink(ArmModel):
         return np.array(rows)
 
     # -- kinematics of the tip (the end effector) in the arm's plane --------
+    def link_frames(self, q: np.ndarray) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+        l1, l2 = self.links[0].length, self.links[1].length
+        return [("base", "link1", np.zeros(3), z_rotation(q[0])),  # joint 1 at the base
+                ("link1", "link2", np.array([l1, 0.0, 0.0]), z_rotation(q[1])),  # joint 2 at the end of link 1
+                ("link2", "tip", np.array([l2, 0.0, 0.0]), z_rotation(0.0))]
+
     def tip_position(self, q: np.ndarray) -> np.ndarray:
         l1, l2 = self.links[0].length, self.links[1].length
         return np.array([l1 * math.cos(q[0]) + l2 * math.cos(q[0] + q[1]),

@@ -458,6 +458,21 @@ class UrdfArm(ArmModel):
         Y = pin.computeJointTorqueRegressor(self._model, self._data, self._in(q), zero, zero)
         return Y.ravel().take(self._flat).reshape(self.n, -1)
 
+    def link_frames(self, q: np.ndarray) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+        """Each moving body of the URDF in its parent's (Pinocchio's joint placements; the
+        URDF's root is ``"base"``), then the tip frame, if any, in its body's."""
+        model, data = self._model, self._data
+        pin.forwardKinematics(model, data, self._in(q))
+        names = ["base"] + [self._body_name(model, j) for j in range(1, model.njoints)]
+        out = [(names[model.parents[j]], names[j], data.liMi[j].translation.copy(),
+                pin.Quaternion(data.liMi[j].rotation).coeffs().copy()) for j in range(1, model.njoints)]
+        if self._tip is not None:
+            frame = model.frames[self._tip]
+            if frame.name not in names:
+                out.append((names[frame.parentJoint], frame.name, frame.placement.translation.copy(),
+                            pin.Quaternion(frame.placement.rotation).coeffs().copy()))
+        return out
+
     # -- task space: the tip frame's world position, axes ``task_axes`` -------
     def _need_task(self) -> None:
         if not self.task_dims:

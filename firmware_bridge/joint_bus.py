@@ -22,6 +22,10 @@ from firmware_bridge.link import BusFault, JointLink
 from firmware_bridge.protocols.base import NO_STATE, MotorDriver
 
 MAX_FAILED_TICKS = 3
+#: how long a send may wait for room (a full transmit queue, a peer that stopped reading): past it
+#: the frame is a failed send, never a hung loop. Not 0: pyserial's non-blocking write would cut an
+#: SLCAN line short; not under a few ms: pyserial fails a write that was merely preempted that long.
+SEND_TIMEOUT_S = 0.005
 
 
 class JointBus(JointLink):
@@ -48,11 +52,11 @@ class JointBus(JointLink):
         self._frames: list = [None] * self.n_joints  # command()'s, refilled every tick
 
     def _send(self, msgs: Sequence[can.Message]) -> bool:
-        """Send every frame; False (and an event) if any was refused."""
+        """Send every frame; False (and an event) if any was refused or found no room in time."""
         ok = True
         for msg in msgs:
             try:
-                self.bus.send(msg)
+                self.bus.send(msg, SEND_TIMEOUT_S)
             except can.CanError as e:
                 self.send_errors += 1
                 ok = False

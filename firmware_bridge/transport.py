@@ -1,5 +1,18 @@
-"""Opening python-can buses with one-line errors."""
+"""Opening python-can buses from the run's config alone, with one-line errors.
+
+python-can's own configuration (``~/.canrc``, ``can.ini``, ``can.rc``, the ``CAN_INTERFACE``,
+``CAN_CHANNEL``, ``CAN_BITRATE`` and ``CAN_CONFIG`` environment) is never read: ``can.Bus``
+would merge it in, so a run could not be reproduced from its log's stored config (a
+``CAN_CONFIG`` with ``rx_queue_size`` once made a lockstep run hang). Buses are opened by
+instantiating the interface's class, which :func:`interface_class` finds as ``can.Bus`` does.
+"""
 from __future__ import annotations
+
+import importlib
+import inspect
+import logging
+import logging.handlers
+import re
 
 import can
 
@@ -8,21 +21,88 @@ class BusOpenError(Exception):
     """The bus could not be opened; ``str()`` names the interface, channel and cause."""
 
 
+#: what python-can logged while loading each interface (a native library it did not find)
+_load_notes: dict[str, list[logging.LogRecord]] = {}
+#: a ``:param [type] name:`` line of a python-can docstring
+_PARAM = re.compile(r":param\s+(?:[^:\n]*\s)?(\w+)\s*:")
+
+
+def interface_class(interface: str) -> type[can.BusABC]:
+    """python-can's bus class for an interface name (:data:`can.interfaces.BACKENDS`, which
+    holds registered plugins too). What python-can logs while loading it is held back, as it
+    would be a second line next to a one-line error: :func:`open_can_bus` says it in its
+    error, or passes it on once the bus is open. Raises :class:`can.CanInterfaceNotImplementedError`
+    if python-can cannot load the interface here."""
+    log = logging.getLogger("can")
+    held = logging.handlers.BufferingHandler(capacity=100)
+    log.addHandler(held)
+    propagate, log.propagate = log.propagate, False
+    try:
+        module_name, class_name = can.interfaces.BACKENDS[interface]
+        return getattr(importlib.import_module(module_name), class_name)
+    except KeyError:
+        raise can.CanInterfaceNotImplementedError("not one of python-can's interfaces") from None
+    except Exception as e:  # as can.Bus's own lookup: a package missing, a module only for Windows
+        raise can.CanInterfaceNotImplementedError(f"python-can cannot load it here: {e}") from None
+    finally:
+        log.removeHandler(held)
+        log.propagate = propagate
+        _load_notes.setdefault(interface, []).extend(held.buffer)
+
+
+def constructor_options(interface: str) -> set[str] | None:
+    """The keyword options python-can's ``interface`` takes (``channel`` aside): its class's
+    named ``__init__`` parameters and the ``:param:`` entries its docstrings give for what it
+    takes through ``**kwargs``, up the classes it passes ``**kwargs`` on to (BusABC's
+    ``can_filters``). None if python-can cannot load the interface here."""
+    try:
+        cls = interface_class(interface)
+    except can.CanInterfaceNotImplementedError:
+        return None
+    names: set[str] = set()
+    for klass in cls.__mro__:
+        if "__init__" not in vars(klass):
+            continue
+        params = inspect.signature(klass.__init__).parameters.values()
+        names |= {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+        names |= set(_PARAM.findall(klass.__init__.__doc__ or "")) | set(_PARAM.findall(klass.__doc__ or ""))
+        if klass is can.BusABC or not any(p.kind == p.VAR_KEYWORD for p in params):
+            break
+    return names - {"self", "channel", "args", "kwargs"}
+
+
 def open_can_bus(interface: str, channel: str | int, bitrate: int, **kwargs) -> can.BusABC:
-    """Open a python-can bus (any of python-can's interface names).
+    """Open a python-can bus (any of python-can's interface names); ``kwargs`` go to its class.
 
     ``"slcan"`` opens ``slcan_buffered`` (:mod:`firmware_bridge.slcan_bus`): python-can's
     slcan with a reader that takes every waiting byte per system call, not one."""
+    if interface in ("virtual", "inproc"):
+        # Own frames are not echoed back, as on a real adapter by default.
+        kwargs["receive_own_messages"] = False
+    else:
+        kwargs["bitrate"] = bitrate
+    if interface in ("slcan", "slcan_buffered"):
+        interface = "slcan_buffered"
+        # A non-blocking serial port: with python-can's default 1 ms port timeout every
+        # poll of an empty adapter would block the loop for a millisecond.
+        kwargs.setdefault("timeout", 0)
     try:
-        if interface in ("virtual", "inproc"):
-            # Own frames are not echoed back, as on a real adapter by default.
-            return can.Bus(interface=interface, channel=channel, receive_own_messages=False, **kwargs)
-        if interface in ("slcan", "slcan_buffered"):
-            interface = "slcan_buffered"
-            # A non-blocking serial port: with python-can's default 1 ms port timeout every
-            # poll of an empty adapter would block the loop for a millisecond.
-            kwargs.setdefault("timeout", 0)
-        return can.Bus(interface=interface, channel=channel, bitrate=bitrate, **kwargs)
-    except (can.CanError, OSError, ValueError, ImportError) as e:
-        cause = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise BusOpenError(f"cannot open CAN bus {interface}:{channel}: {cause}") from None
+        bus = interface_class(interface)(channel, **kwargs)
+    except (can.CanError, OSError, ValueError, TypeError, ImportError, NameError, AttributeError,
+            NotImplementedError) as e:  # NameError and AttributeError: python-can without a native library
+        raise BusOpenError(f"cannot open CAN bus {interface}:{channel}: "
+                           f"{_cause(e, _load_notes.pop(interface, []))}") from None
+    for record in _load_notes.pop(interface, []):
+        logging.getLogger(record.name).handle(record)
+    return bus
+
+
+def _cause(e: Exception, notes: list[logging.LogRecord]) -> str:
+    text = str(e).strip().splitlines()[0] if str(e).strip() else ""
+    if isinstance(e, (NameError, AttributeError, TypeError)):
+        # Cryptic alone (python-can calling a library function it never found): what it
+        # logged when loading the interface says why ("Kvaser canlib is unavailable.").
+        text = f"{type(e).__name__}: {text}"
+        if notes:
+            text = f"{notes[-1].getMessage().strip()} ({text})"
+    return text or type(e).__name__

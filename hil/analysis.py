@@ -1,17 +1,19 @@
-"""The metrics of ``hil analyze``, and tables of a log's ticks (:mod:`hil.log_reader`
-reads the file)."""
+"""The metrics of ``hil analyze``, and tables of a log's ticks and events
+(:mod:`hil.log_reader` reads the file)."""
 from __future__ import annotations
 
 import importlib
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 from hil.log import REFERENCE_KEYS
-from hil.log_reader import Log, LogError, first_line, is_number, read_log, read_warning
+from hil.log_reader import Log, LogError, first_line, is_number, metadata_value, read_log, read_warning
 from hil.trajectories import TRAJECTORIES
 
-__all__ = ["Log", "LogError", "read_log", "read_warning", "analyze", "analyze_log", "tick_table", "to_dataframe"]
+__all__ = ["Log", "LogError", "read_log", "read_warning", "analyze", "analyze_log", "tick_table", "to_dataframe",
+           "event_table", "table_metadata"]
 
 
 SETPOINT_START = {"step": ("initial_rad", "target_rad"), "min_jerk": ("start_rad", "target_rad"),
@@ -26,9 +28,25 @@ def _force_tolerance(traj: dict, prefix: str = "") -> float:
     return 0.02 * level if level > 0 else 0.1
 
 
+#: the /tick fields that hold one value per joint; other arrays (task-space axes, force
+#: sensors) are columns by index
+JOINT_FIELDS = {"/joint_state": ("position_rad", "velocity_rad_s", "torque_nm", "age_ticks"),
+                "/reference": REFERENCE_KEYS["joint"], "/command": ("requested_nm", "torque_nm", "clamped")}
+
+
+def _per_joint(log: Log, topic: str, name: str, width: int) -> bool:
+    """Whether the array ``topic.name`` has one column per joint. The log does not say so
+    of a controller internal: in a joint-space run (its reference in rad) one as wide as
+    the arm is taken to be (tau_g, S, e), others are parameter vectors (a_hat, m_hat)."""
+    if topic != "/controller":
+        return name in JOINT_FIELDS.get(topic, ())
+    return width == len(log.joints) and REFERENCE_KEYS["joint"][0] in log.topics.get("/reference", {})
+
+
 def tick_table(log: Log) -> dict[str, np.ndarray]:
-    """One column per signal, one row per tick: ``topic.field`` or ``topic.field[i]``
-    for arrays (joints in config order), ``t_s`` first."""
+    """One column per signal, one row per tick, ``t_s`` (the logged time) first; a scalar
+    is ``topic.field``, a per-joint array ``topic.joint.field`` (``joint_state.shoulder.position_rad``),
+    any other array ``topic.field[i]`` (``controller.a_hat[3]``)."""
     if "t_s" not in log.topics.get("/timing", {}):
         raise LogError(f"{log.path}: the log holds no ticks")
     columns: dict[str, np.ndarray] = {"t_s": log.topics["/timing"]["t_s"]}
@@ -36,24 +54,44 @@ def tick_table(log: Log) -> dict[str, np.ndarray]:
         for name, values in fields.items():
             if name == "t_s":
                 continue
+            part = topic[1:]
             if values.ndim == 1:
-                columns[f"{topic[1:]}.{name}"] = values
+                columns[f"{part}.{name}"] = values
+            elif _per_joint(log, topic, name, values.shape[1]):
+                columns |= {f"{part}.{joint}.{name}": values[:, i] for i, joint in enumerate(log.joints)}
             else:
-                for i in range(values.shape[1]):
-                    columns[f"{topic[1:]}.{name}[{i}]"] = values[:, i]
+                columns |= {f"{part}.{name}[{i}]": values[:, i] for i in range(values.shape[1])}
     return columns
 
 
+def event_table(log: Log) -> dict[str, np.ndarray]:
+    """The log's /events as columns ``t_s``, ``kind``, ``message``, one row per event."""
+    return {"t_s": np.array([e["t_s"] for e in log.events], dtype=float),
+            "kind": np.array([e["kind"] for e in log.events], dtype=str),
+            "message": np.array([e["message"] for e in log.events], dtype=str)}
+
+
+def table_metadata(log: Log) -> dict[str, str]:
+    """What an exported table carries of its run, each value JSON text: ``hil.config``
+    (the resolved config), ``hil.joints`` (names, in column order) and ``hil.rate_hz``."""
+    loop = log.config.get("loop")
+    rate = loop.get("rate_hz") if isinstance(loop, dict) else None
+    return {"hil.config": orjson.dumps(log.config).decode(), "hil.joints": orjson.dumps(log.joints).decode(),
+            "hil.rate_hz": orjson.dumps(rate).decode()}
+
+
 def to_dataframe(log: Log, library: str = "pandas"):
-    """:func:`tick_table` as a pandas or polars DataFrame, for notebooks; raises
-    ImportError naming the library when it is not installed."""
+    """:func:`tick_table` as a DataFrame, for notebooks: pandas indexed by ``t_s``, or
+    polars (which has no index) with ``t_s`` its first column. Raises ImportError naming
+    the library when it is not installed."""
     if library not in ("pandas", "polars"):
         raise ValueError(f"library: 'pandas' or 'polars', got {library!r}")
     try:
         module = importlib.import_module(library)
     except ImportError:
         raise ImportError(f"to_dataframe(..., {library!r}) needs {library}: pip install {library}") from None
-    return module.DataFrame(tick_table(log))
+    frame = module.DataFrame(tick_table(log))
+    return frame.set_index("t_s") if library == "pandas" else frame
 
 
 def default_tolerance(config: dict) -> float | list[float]:
@@ -102,15 +140,15 @@ FLOOR_KEYS = ("ticks", "period_s", "p50_us", "p99_us", "max_us", "overrun_pct")
 
 def timing_floor(log: Log) -> dict | None:
     """The machine floor measured right before a realtime run (metadata ``hil.timing_floor``:
-    :func:`hil.clock.measure_floor`'s figures and ``duration_s``, as strings), as floats;
+    :func:`hil.clock.measure_floor`'s figures and ``duration_s``, JSON numbers), as floats;
     None when the log has none (lockstep runs, older logs) or it cannot be read."""
     record = log.metadata.get("hil.timing_floor")
     if record is None:
         return None
     try:
-        floor = {k: float(record[k]) for k in FLOOR_KEYS}
+        floor = {k: float(metadata_value(record[k])) for k in FLOOR_KEYS}
         if "duration_s" in record:
-            floor["duration_s"] = float(record["duration_s"])
+            floor["duration_s"] = float(metadata_value(record["duration_s"]))
     except (KeyError, ValueError, TypeError):
         return None
     return floor

@@ -79,8 +79,8 @@ def cmd_run(args) -> int:
     lines = []
     for bus in cfg.buses:
         lines.append(bus.link.summary(bus, cfg.loop.rate_hz, *cfg.on_bus(bus)))
-    def announce(live_url: str | None) -> None:
-        live = [f"live view for Foxglove at {live_url} (open a Foxglove WebSocket connection)"] if live_url else []
+    def announce(live_where: str | None) -> None:
+        live = [f"live view for Foxglove at {live_where}: open a Foxglove WebSocket connection"] if live_where else []
         print("\n".join(lines + live), file=sys.stderr, flush=True)
 
     try:
@@ -215,19 +215,44 @@ def cmd_config(args) -> int:
     return 0
 
 
+def cmd_layout(args) -> int:
+    """A Foxglove layout for one run, from a log (its channels) or a config (its
+    controller's internals), written whole or not at all."""
+    from hil.layout import of_config, of_log
+
+    source = Path(args.source)
+    if source.suffix == ".mcap":
+        layout = of_log(source)
+    else:
+        layout = of_config(load_config(source, args.set))
+    out = Path(args.out)
+    text = json.dumps(layout, indent=1, ensure_ascii=False) + "\n"
+    try:
+        part = out.with_name(f".{out.name}.part")
+        part.write_text(text)
+        part.replace(out)
+    except OSError as e:
+        raise LogError(f"--out {out}: {e.strerror or e}") from None
+    plots = sum(p.startswith("Plot!") for p in layout["configById"])
+    print(f"{plots} plots, the 3D panel and the events -> {out} (in the app: Layouts -> Import)")
+    return 0
+
+
 def cmd_export(args) -> int:
-    """One row per tick, one column per signal, as CSV or Parquet. The file appears whole
-    or not at all: it is written beside --out and renamed over it when complete (what is
-    not a plain file, such as /dev/stdout, is written directly). A recovered or damaged log
-    is said so on stderr; what was salvaged is exported (exit 0)."""
+    """One row per tick, one column per signal (with --events: one row per event), as CSV
+    or Parquet; Parquet carries the run's config, joints and rate as schema metadata. The
+    file appears whole or not at all: it is written beside --out and renamed over it when
+    complete (what is not a plain file, such as /dev/stdout, is written directly). A
+    recovered or damaged log is said so on stderr; what was salvaged is exported (exit 0)."""
     import csv
     import os
 
-    from hil.analysis import read_log, read_warning, tick_table
+    from hil.analysis import event_table, read_log, read_warning, table_metadata, tick_table
 
-    log = read_log(args.log)
-    columns = tick_table(log)
-    out = Path(args.out) if args.out else Path(args.log).with_suffix(f".{args.format}")
+    log = read_log(args.log, topics=()) if args.events else read_log(args.log)
+    columns = event_table(log) if args.events else tick_table(log)
+    suffix = f".events.{args.format}" if args.events else f".{args.format}"
+    out = Path(args.out) if args.out else Path(args.log).with_suffix(suffix)
     if out.exists() and out.samefile(args.log):
         raise LogError(f"--out {out}: is the log itself")
     if args.format == "parquet":
@@ -235,11 +260,11 @@ def cmd_export(args) -> int:
             import pyarrow as pa
             import pyarrow.parquet as pq
         except ImportError:
-            raise LogError("--format parquet needs pyarrow (pip install pyarrow)") from None
+            raise LogError("--format parquet needs pyarrow: pip install 'hil-motor-runtime[tables]'") from None
 
     def write(target) -> None:
         if args.format == "parquet":
-            pq.write_table(pa.table(columns), target)
+            pq.write_table(pa.table(columns, metadata=table_metadata(log)), target)
             return
         with open(target, "w", newline="") as f:
             w = csv.writer(f)
@@ -263,7 +288,9 @@ def cmd_export(args) -> int:
         raise LogError(f"--out {out}: {e.strerror or e}") from None
     if (warning := read_warning(log)) is not None:
         print(f"hil: {warning}", file=sys.stderr)
-    print(f"{log.ticks} ticks, {len(columns)} columns -> {out}")
+    n = len(log.events)
+    written = f"{n} event{'s' * (n != 1)}" if args.events else f"{log.ticks} ticks, {len(columns)} columns"
+    print(f"{written} -> {out}")
     return 0
 
 
@@ -314,7 +341,8 @@ def cmd_compare(args) -> int:
     logs, rows = load_runs(args.logs, args.window, args.tol)
     written = []
     if args.plot is not None:
-        written = plot_compare([run_signals(log, args.window, r["label"]) for log, r in zip(logs, rows)], args.plot)
+        # a row holds analyze's numbers: the figure's tolerance bands and settling marks are the table's
+        written = plot_compare([run_signals(log, args.window, r["label"], r) for log, r in zip(logs, rows)], args.plot)
     from hil.analysis import read_warning
 
     for log in logs:
@@ -383,14 +411,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_sim)
     e = sub.add_parser("export", help="write a log's ticks as a table, one column per signal")
     e.add_argument("log", help="MCAP log written by hil run")
-    e.add_argument("--format", choices=("csv", "parquet"), default="csv")
-    e.add_argument("--out", help="output file (default: the log's name with the format's suffix)")
+    e.add_argument("--format", choices=("csv", "parquet"), default="csv",
+                   help="parquet carries the run's config, joints and rate (needs pyarrow)")
+    e.add_argument("--events", action="store_true", help="write the log's events (t_s, kind, message) instead")
+    e.add_argument("--out", help="output file (default: the log's name with the format's suffix, "
+                                 "with --events NAME.events.csv or .parquet)")
     e.set_defaults(func=cmd_export)
     g = sub.add_parser("config", help="print the resolved config a log was run with, as TOML")
     g.add_argument("log", nargs="?", help="MCAP log written by hil run")
     g.add_argument("--reference", action="store_true",
                    help="print every key a config takes (type, default, range, unit), from the validators")
     g.set_defaults(func=cmd_config)
+    y = sub.add_parser("layout", help="write a Foxglove layout made for a run: every joint, the law's internals, the 3D arm")
+    y.add_argument("source", metavar="LOG|CONFIG", help="an MCAP log (its channels) or a config (.toml)")
+    y.add_argument("--out", required=True, help="the layout file to write (JSON)")
+    y.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
+    y.set_defaults(func=cmd_layout)
     a = sub.add_parser("analyze", help="print the metrics of a log")
     a.add_argument("log", help="MCAP log written by hil run")
     a.add_argument("--window", help="START:END [s] of run time to analyse")

@@ -1,14 +1,26 @@
 """``hil compare``: the metrics of several runs side by side (``analyze()``'s numbers)."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from hil.analysis import Log, LogError, analyze_log, parse_window, read_log
 
+#: the ``-<start time>[-i]`` that ``hil run`` (``claim_log_path``) adds to the config's name
+START_TIME = re.compile(r"-\d{8}-\d{6}(-\d+)?$")
 
-def run_label(log: Log) -> str:
-    """``controller kind (file stem)``, e.g. ``pid_mrac (fig11_pid_mrac)``."""
-    return f"{log.config.get('controller', {}).get('kind', '?')} ({Path(log.path).stem})"
+
+def run_label(log: Log, name: str | None = None) -> str:
+    """``controller kind (name)``, the name by default the log's file stem."""
+    return f"{log.config.get('controller', {}).get('kind', '?')} ({name or Path(log.path).stem})"
+
+
+def run_labels(logs: list[Log]) -> list[str]:
+    """Each log's :func:`run_label` with the name of its config, e.g. ``pid_mrac (fig11_pid_mrac)``
+    for ``runs/fig11_pid_mrac-20261216-084216.mcap``: logs that share a config name keep their
+    whole file stem, and a file given twice gets ``#2``."""
+    names = [START_TIME.sub("", Path(log.path).stem) for log in logs]
+    return _unique([run_label(log, name if names.count(name) == 1 else None) for log, name in zip(logs, names)])
 
 
 def _unique(labels: list[str]) -> list[str]:
@@ -36,7 +48,7 @@ def load_runs(paths, window: str | None = None, tol: float | None = None) -> tup
     if tol is not None and not tol > 0:
         raise LogError(f"--tol: must be > 0, got {tol:g}")
     logs = [read_log(p) for p in paths]
-    labels = _unique([run_label(log) for log in logs])
+    labels = run_labels(logs)
     return logs, [row_of(label, analyze_log(log, window, tol)) for label, log in zip(labels, logs)]
 
 

@@ -141,6 +141,7 @@ class LogConfig:
     flush_interval_s: float  # at most this much of the log is lost if the process is killed
     writer: str = "process"  # "process": a writer process fed by a shared-memory ring; "inline": the loop's thread
     on_write_error: str = "stop"  # a failed write (a full disk): "stop" the run safely, or "continue" unlogged
+    scene_rate_hz: float = 30.0  # /tf and /scene (the arm in Foxglove's 3D panel) per second of run time; 0: none
 
 
 @dataclass(frozen=True)
@@ -568,6 +569,7 @@ def _log(t: Table, source: Path) -> LogConfig:
     path = t.string("path", None)
     cfg = LogConfig(Path(path) if path else None, t.number("flush_interval_s", 0.5, min=0.01, max=1.0),
                     t.string("writer", "process", choices=("process", "inline")),
-                    t.string("on_write_error", "stop", choices=("stop", "continue")))
+                    t.string("on_write_error", "stop", choices=("stop", "continue")),
+                    t.number("scene_rate_hz", 30.0, min=0.0, max=1000.0))
     t.done()
     return cfg

@@ -2,9 +2,19 @@
 
 :class:`LiveView` serves the same topics as :class:`hil.log.McapLog`, with the same
 JSON messages and JSON Schemas (it builds them with the log's own functions), over the
-Foxglove WebSocket protocol (the ``foxglove`` package of ``foxglove-sdk``;
-``pip install '.[live]'``). In the app: Open connection -> Foxglove WebSocket ->
-``ws://127.0.0.1:8765``, then Layouts -> Import ``configs/foxglove/hil_layout.json``.
+Foxglove WebSocket protocol (``pip install '.[live]'``), on two ports, because the
+protocol has two names that no one server accepts both of:
+
+* ``port`` (8765): subprotocol ``foxglove.sdk.v1``, served by ``foxglove-sdk``: the
+  Foxglove app.
+* ``v1_port`` (``port + 1``, 8766): ``foxglove.websocket.v1``, served by the
+  ``foxglove-websocket`` package (deprecated by Foxglove for the SDK, which speaks
+  only the new name): Lichtblick, Foxglove Studio 1.x and ``@foxglove/ws-protocol``
+  clients. Foxglove says the two are the same protocol under two names.
+
+In the app: Open connection -> Foxglove WebSocket -> the URL for it, then Layouts ->
+Import ``configs/foxglove/hil_layout.json``. A client that joins late is sent the
+events so far (on ``foxglove.websocket.v1``: the first client to subscribe to them).
 
 It only publishes: the server advertises no capability (no client publishing, no
 services, no parameters), so nothing connected to it can command the arm. It binds to
@@ -23,10 +33,13 @@ what the live view drops is still in the file.
 """
 from __future__ import annotations
 
+import asyncio
 import collections
 import logging
+import socket
 import threading
 import time
+import warnings
 
 from hil.errors import InputError
 from hil.log import (EVENTS_SCHEMA, REFERENCE_KEYS, TICK_TOPIC, encode, event_payload, tick_message, tick_payloads,
@@ -71,6 +84,110 @@ def _import_foxglove():
     return foxglove
 
 
+def _bind(host: str, port: int, what: str) -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as e:
+        sock.close()
+        hint = "; is another run or live view using it? choose another port" if e.errno == 98 else ""
+        raise LiveViewError(f"cannot serve the live view ({what}) on {host}:{port}: {e.strerror}{hint}") from None
+    return sock
+
+
+class _V1Server:
+    """``foxglove.websocket.v1`` from the ``foxglove-websocket`` package, on an asyncio
+    loop in a thread of its own. :meth:`send` never blocks: it hands the message to that
+    loop, whose one sender task keeps the order; beyond ``backlog`` waiting messages
+    the newest are dropped (counted in :attr:`dropped`)."""
+
+    def __init__(self, host: str, port: int, name: str, backlog: int, on_subscribe):
+        try:
+            with warnings.catch_warnings():  # it uses websockets' legacy server API, which warns
+                warnings.simplefilter("ignore", DeprecationWarning)
+                from foxglove_websocket.server import FoxgloveServer, FoxgloveServerListener
+        except ImportError as e:
+            raise LiveViewError(f"the live view's foxglove.websocket.v1 server needs foxglove-websocket, which is "
+                                f"not installed ({e}): {INSTALL_HINT}") from None
+        sock = _bind(host, port, "foxglove.websocket.v1")
+        self.port: int = sock.getsockname()[1]
+        self.subscribed: set[int] = set()  # channel ids some client is subscribed to
+        self.dropped = 0
+        view = self
+
+        class Listener(FoxgloveServerListener):
+            def on_subscribe(self, server, channel_id):  # the first subscriber
+                view.subscribed.add(channel_id)
+                on_subscribe(channel_id)
+
+            def on_unsubscribe(self, server, channel_id):  # the last one left
+                view.subscribed.discard(channel_id)
+
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, name="live-view-v1", daemon=True)
+        self._thread.start()
+
+        async def start():
+            server = FoxgloveServer(None, None, name, supported_encodings=["json"],
+                                    logger=logging.getLogger("foxglove.websocket.v1"),
+                                    server_kwargs={"compression": None, "sock": sock})
+            server.set_listener(Listener())
+            with warnings.catch_warnings():  # websockets warns of the package's legacy handler as it serves
+                warnings.simplefilter("ignore", DeprecationWarning)
+                server.start()
+                await asyncio.wait_for(server.wait_opened(), timeout=5.0)
+            self._queue = asyncio.Queue(maxsize=backlog)
+            self._sender = asyncio.create_task(self._send_forever(server))
+            return server
+
+        try:
+            self._server = asyncio.run_coroutine_threadsafe(start(), self._loop).result(timeout=10.0)
+        except Exception as e:
+            self._stop_loop()
+            sock.close()
+            raise LiveViewError(f"cannot serve the live view (foxglove.websocket.v1) on {host}:{port}: "
+                                f"{type(e).__name__}: {e}") from None
+
+    def add_channel(self, topic: str, schema_name: str, schema: bytes, metadata: dict) -> int:
+        channel = {"topic": topic, "encoding": "json", "schemaName": schema_name, "schema": schema.decode(),
+                   "schemaEncoding": "jsonschema", "metadata": metadata}
+        return asyncio.run_coroutine_threadsafe(self._server.add_channel(channel), self._loop).result(timeout=5.0)
+
+    def send(self, channel_id: int, t_ns: int, payload: bytes) -> None:
+        self._loop.call_soon_threadsafe(self._put, (channel_id, t_ns, payload))
+
+    def _put(self, item) -> None:
+        try:
+            self._queue.put_nowait(item)
+        except asyncio.QueueFull:
+            self.dropped += 1
+
+    async def _send_forever(self, server) -> None:
+        while True:
+            channel_id, t_ns, payload = await self._queue.get()
+            await server.send_message(channel_id, t_ns, payload)
+
+    def _stop_loop(self) -> None:
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(timeout=2.0)
+
+    def close(self) -> None:
+        """Send what is waiting (at most 2 s), then close every connection and the port."""
+        async def finish():
+            deadline = time.monotonic() + 2.0
+            while not self._queue.empty() and time.monotonic() < deadline:
+                await asyncio.sleep(0.005)
+            self._sender.cancel()
+            self._server.close()
+            await self._server.wait_closed()
+
+        try:
+            asyncio.run_coroutine_threadsafe(finish(), self._loop).result(timeout=5.0)
+        finally:
+            self._stop_loop()
+
+
 class LiveView:
     """Streams the log's channels to the Foxglove app; see the module doc.
 
@@ -78,13 +195,14 @@ class LiveView:
     :meth:`hil.log.McapLog.event` take. ``start_ns`` (Unix epoch ns of t = 0) defaults
     to now; pass the log's ``start_ns`` to give the messages the log's times.
     ``rate_hz=None`` keeps every tick (for tests; a GUI needs no more than 50-100 Hz).
-    ``port=0`` picks a free port (see :attr:`port`).
+    ``port=0`` picks a free port (see :attr:`port`); ``v1_port`` (default ``port + 1``,
+    or a free one with ``port=0``) is the foxglove.websocket.v1 server's (:attr:`v1_port`).
     """
 
     def __init__(self, joint_names: list[str], internals_names: tuple[str, ...], reference_space: str = "joint",
-                 host: str = "127.0.0.1", port: int = 8765, *, rate_hz: float | None = 50.0,
-                 max_queue: int = 64, backlog: int = 256, poll_s: float = 0.005, start_ns: int | None = None,
-                 name: str = "hil"):
+                 host: str = "127.0.0.1", port: int = 8765, *, v1_port: int | None = None,
+                 rate_hz: float | None = 50.0, max_queue: int = 64, backlog: int = 256, poll_s: float = 0.005,
+                 start_ns: int | None = None, name: str = "hil", max_events: int = 10_000):
         if reference_space not in REFERENCE_KEYS:
             raise LiveViewError(f"live view: unknown reference space {reference_space!r}")
         if rate_hz is not None and not rate_hz > 0:
@@ -109,14 +227,27 @@ class LiveView:
         self.dropped_ticks = 0  # kept by the rate limit but the queue was full
         self.dropped_events = 0
         self.publisher_error: Exception | None = None
+        self._events: collections.deque = collections.deque(maxlen=max_events)  # (t_ns, payload): for late joiners
+        self._replays: collections.deque = collections.deque()  # ("sdk", client id) or ("v1", None) to send them to
 
         self._foxglove = foxglove
         self._reference_space = reference_space
         self._ctx = foxglove.Context()  # our own: nothing else logged in this process reaches our clients
         self._ch = {"/events": self._channel("/events", *EVENTS_SCHEMA)}
+        view = self
+
+        class Listener:  # foxglove.websocket.ServerListener: called on the SDK's own thread
+            def on_subscribe(self, client, channel) -> None:
+                if channel.topic == "/events":
+                    view._replays.append(("sdk", client.id))
+
+            def on_unsubscribe(self, client, channel) -> None:
+                pass
+
         try:
             self._server = foxglove.start_server(name=name, host=host, port=port, capabilities=[],
-                                                 context=self._ctx, message_backlog_size=backlog)
+                                                 context=self._ctx, message_backlog_size=backlog,
+                                                 server_listener=Listener())
         except Exception as e:  # the SDK raises RuntimeError("FoxgloveError: Failed to bind port: ...")
             for ch in self._ch.values():
                 ch.close()
@@ -124,18 +255,45 @@ class LiveView:
             hint = "; is another run or live view using it? choose another port" if "in use" in reason else ""
             raise LiveViewError(f"cannot serve the live view on {host}:{port}: {reason}{hint}") from None
         self.port: int = self._server.port
+        self._v1_ch: dict[str, int] = {}
+        try:
+            self._v1 = _V1Server(host, (port + 1 if port else 0) if v1_port is None else v1_port, name, backlog,
+                                 lambda channel_id: channel_id == self._v1_ch.get("/events") and
+                                 self._replays.append(("v1", None)))
+        except LiveViewError:
+            self._server.stop()
+            for ch in self._ch.values():
+                ch.close()
+            raise
+        self.v1_port: int = self._v1.port
+        self._v1_ch["/events"] = self._v1.add_channel("/events", *EVENTS_SCHEMA, self._metadata)
         self._thread = threading.Thread(target=self._publish_forever, name="live-view", daemon=True)
         self._thread.start()
 
+    @property
+    def _metadata(self) -> dict[str, str]:
+        return {"joints": ",".join(self.joint_names)}
+
     def _channel(self, topic: str, schema_name: str, schema: bytes):
-        return self._foxglove.Channel(topic, message_encoding="json", context=self._ctx,
-                                      metadata={"joints": ",".join(self.joint_names)},
+        return self._foxglove.Channel(topic, message_encoding="json", context=self._ctx, metadata=self._metadata,
                                       schema=self._foxglove.Schema(name=schema_name, encoding="jsonschema",
                                                                    data=schema))
 
     @property
     def url(self) -> str:
+        """The foxglove.sdk.v1 server's (the Foxglove app's)."""
         return f"ws://{self.host}:{self.port}"
+
+    @property
+    def where(self) -> str:
+        """Both servers, and which apps open which, in one line."""
+        return (f"{self.url} (the Foxglove app) and ws://{self.host}:{self.v1_port} (Lichtblick, Foxglove Studio 1.x: "
+                f"foxglove.websocket.v1)")
+
+    @property
+    def dropped_v1(self) -> int:
+        """Messages the foxglove.websocket.v1 server dropped because its clients did not keep up."""
+        return self._v1.dropped
 
     @property
     def sdk_messages(self) -> list[str]:
@@ -168,20 +326,36 @@ class LiveView:
     def _publish(self, item) -> None:
         t_ns = self.start_ns + int(round(item[1] * 1e9))
         if item[0] == "event":
-            ch = self._ch["/events"]
-            if ch.has_sinks():
-                ch.log(encode(event_payload(*item[1:])), log_time=t_ns)
+            payload = encode(event_payload(*item[1:]))
+            self._events.append((t_ns, payload))
+            self._send("/events", t_ns, payload)
             return
         _, t_s, k, state, ref, requested, cmd, internals, timing = item
         if TICK_TOPIC not in self._ch:  # advertised with the first tick, as the log writes it
-            self._ch[TICK_TOPIC] = self._channel(TICK_TOPIC, *tick_schema(internals, self.internals,
-                                                                          self._reference_space))
-        ch = self._ch[TICK_TOPIC]
-        if not ch.has_sinks():
+            schema = tick_schema(internals, self.internals, self._reference_space)
+            self._ch[TICK_TOPIC] = self._channel(TICK_TOPIC, *schema)
+            self._v1_ch[TICK_TOPIC] = self._v1.add_channel(TICK_TOPIC, *schema, self._metadata)
+        if not (self._ch[TICK_TOPIC].has_sinks() or self._v1_ch[TICK_TOPIC] in self._v1.subscribed):
             return
         parts = tick_payloads(t_s, k, state, ref, requested, cmd, internals, timing, self.internals, self._ref_keys)
-        ch.log(encode(tick_message(t_s, parts)), log_time=t_ns)
+        self._send(TICK_TOPIC, t_ns, encode(tick_message(t_s, parts)))
         self.ticks_published += 1
+
+    def _send(self, topic: str, t_ns: int, payload: bytes) -> None:
+        """To every subscriber of either server (encoded once)."""
+        ch = self._ch[topic]
+        if ch.has_sinks():
+            ch.log(payload, log_time=t_ns)
+        if self._v1_ch[topic] in self._v1.subscribed:
+            self._v1.send(self._v1_ch[topic], t_ns, payload)
+
+    def _replay(self, server: str, client_id: int | None) -> None:
+        """The events so far, to a client that subscribed to them just now."""
+        for t_ns, payload in list(self._events):
+            if server == "sdk":
+                self._ch["/events"].log(payload, log_time=t_ns, sink_id=client_id)
+            else:
+                self._v1.send(self._v1_ch["/events"], t_ns, payload)
 
     def _publish_forever(self) -> None:
         # Polls: the loop never signals the thread (a wake-up would be a lock and a syscall per tick).
@@ -190,6 +364,12 @@ class LiveView:
         self._drain()
 
     def _drain(self) -> None:
+        while self._replays:
+            try:
+                self._replay(*self._replays.popleft())
+            except Exception as e:
+                if self.publisher_error is None:
+                    self.publisher_error = e
         while self._queue:
             item = self._queue.popleft()
             try:
@@ -207,6 +387,7 @@ class LiveView:
         self._closing.set()
         self._thread.join(timeout=2.0)
         self._server.stop()
+        self._v1.close()
         for ch in self._ch.values():
             ch.close()
 

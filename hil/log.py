@@ -158,7 +158,7 @@ class McapLog:
 
     def __init__(self, path: Path, config: dict, joint_names: list[str], controller_internals: tuple[str, ...],
                  flush_interval_s: float = 0.5, reference_space: str = "joint", start_ns: int | None = None,
-                 on_write_error: str = "stop", warn=None):
+                 on_write_error: str = "stop", warn=None, scene=None):
         self.path = Path(path)
         self.on_write_error, self.warn = on_write_error, warn
         self.write_error: str | None = None
@@ -177,6 +177,7 @@ class McapLog:
         self._reference_space = reference_space
         self._channel_metadata = {"joints": ",".join(joint_names)}
         self._ch = {"/events": self._channel("/events", *EVENTS_SCHEMA)}
+        self._foxglove_channels(scene)
         self._w.add_metadata("hil.config", {"json": orjson.dumps(config).decode(),
                                             "joints": ",".join(joint_names)})
         self.ticks_written = 0
@@ -184,10 +185,26 @@ class McapLog:
         self.dropped_ticks = 0  # only after a failed write: the caller waits for the disk otherwise
         self.events: list[tuple[float, str, str]] = []
 
-    def _channel(self, topic: str, schema_name: str, schema: bytes) -> int:
-        sid = self._w.register_schema(name=schema_name, encoding="jsonschema", data=schema)
-        return self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid,
-                                        metadata=self._channel_metadata)
+    def _channel(self, topic: str, schema_name: str, schema: bytes, encoding: str = "jsonschema") -> int:
+        sid = self._w.register_schema(name=schema_name, encoding=encoding, data=schema)
+        return self._w.register_channel(topic=topic, message_encoding="json" if encoding == "jsonschema" else encoding,
+                                        schema_id=sid, metadata=self._channel_metadata)
+
+    def _foxglove_channels(self, scene) -> None:
+        """/log (the events as foxglove.Log) and, with a ``scene`` (:class:`hil.viz.ArmScene`),
+        /tf and /scene, in the SDK's schemas; without the SDK (foxglove-sdk), none of them."""
+        from hil.viz import FoxgloveLog
+
+        self._scene = scene
+        try:
+            self._fx_log = FoxgloveLog()
+        except ImportError:
+            self._fx_log = self._scene = None
+            return
+        name, encoding, data = self._fx_log.schema()
+        self._ch[FoxgloveLog.topic] = self._channel(FoxgloveLog.topic, name, data, encoding)
+        for topic, name, encoding, data in scene.schemas() if scene is not None else ():
+            self._ch[topic] = self._channel(topic, name, data, encoding)
 
     def tick(self, t_s: float, k: int, state, ref, requested, cmd, internals: dict, timing: dict) -> None:
         if self.write_error is not None:
@@ -207,6 +224,8 @@ class McapLog:
         for topic, fields in parts:
             self._columns.add(topic, t_s, fields)
         self._columns.end_tick()
+        if self._scene is not None and self._scene.due(t_s):
+            self._draw(t_s, state.q, ref.q_d if self._reference_space in ("joint", "task") else None)
         if self._columns.ticks >= BLOCK_TICKS:
             self._write_block(t_s)
         self.ticks_written += 1
@@ -218,6 +237,10 @@ class McapLog:
             return  # kept in :attr:`events`
         try:
             self._add("/events", t_s, event_payload(t_s, kind, message))
+            if self._fx_log is not None:
+                t_ns = self._t_ns(t_s)
+                self._w.add_message(self._ch["/log"], log_time=t_ns, publish_time=t_ns,
+                                    data=self._fx_log.encode(t_ns, kind, message))
             self._maybe_flush()
         except OSError as e:
             write_failure(self, t_s, f"writing {self.path} failed: {e} (at t = {t_s:.3f} s)")
@@ -226,9 +249,17 @@ class McapLog:
         """A metadata record (written before the first tick)."""
         self._w.add_metadata(name, data)
 
+    def _t_ns(self, t_s: float) -> int:
+        return self.start_ns + int(round(t_s * 1e9))
+
     def _add(self, topic: str, t_s: float, payload: dict) -> None:
-        t_ns = self.start_ns + int(round(t_s * 1e9))
+        t_ns = self._t_ns(t_s)
         self._w.add_message(self._ch[topic], log_time=t_ns, publish_time=t_ns, data=encode(payload))
+
+    def _draw(self, t_s: float, q, reference) -> None:
+        t_ns = self._t_ns(t_s)
+        for topic, data in self._scene.draw(t_ns, q, reference):
+            self._w.add_message(self._ch[topic], log_time=t_ns, publish_time=t_ns, data=data)
 
     def _maybe_flush(self) -> None:
         now = time.monotonic()

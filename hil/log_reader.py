@@ -363,6 +363,16 @@ def is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
+def metadata_value(text: str):
+    """A metadata record's value: JSON text (``null``, a number, a list), or, in logs
+    written before values were JSON, a Python repr (``None``, ``1.5``, ``inf``).
+    Raises ValueError when it is neither."""
+    try:
+        return orjson.loads(text)
+    except orjson.JSONDecodeError:
+        return None if text == "None" else float(text)
+
+
 def _column(path: Path, topic: str, name: str, values: list, rows: int) -> np.ndarray:
     """One signal of the messages as an array; LogError if it is not numbers of one shape in every message."""
     if len(values) != rows:

@@ -135,7 +135,7 @@ class RingLog:
     def __init__(self, path: Path, config: dict, joint_names: list[str], controller_internals: tuple[str, ...],
                  flush_interval_s: float = 0.5, blocking: bool = False, ring_slots: int = 16384,
                  reference_space: str = "joint", live: dict | None = None, start_ns: int | None = None,
-                 on_write_error: str = "stop", warn=None):
+                 on_write_error: str = "stop", warn=None, scene=None):
         self.path = Path(path)
         self.on_write_error, self.warn = on_write_error, warn
         self.write_error: str | None = None
@@ -159,7 +159,8 @@ class RingLog:
         self.start_ns = time.time_ns() if start_ns is None else start_ns
         args = (self._mm, ring_slots, self._free, self._filled, child, os.getpid(),
                 dict(path=self.path, config=config, joint_names=joint_names, controller_internals=controller_internals,
-                     flush_interval_s=flush_interval_s, reference_space=reference_space, start_ns=self.start_ns),
+                     flush_interval_s=flush_interval_s, reference_space=reference_space, start_ns=self.start_ns,
+                     scene=scene),
                 live)
         # Ctrl-C reaches the whole process group: the writer ignores it (and SIGTERM) and
         # finishes when the loop closes the log. Blocked across the fork so no signal lands in between.
@@ -176,7 +177,7 @@ class RingLog:
         if reply[0] != "ready":  # bad input (a path that cannot be written, a port in use), not a failure
             self.process.join(5.0)
             raise OSError(reply[1])
-        self.live_port: int | None = reply[1]
+        self.live_where: str | None = reply[1]  # the live view's URLs (LiveView.where)
 
     # -- the loop's side ---------------------------------------------------
     def tick(self, t_s: float, k: int, state, ref, requested, cmd, internals: dict, timing: dict) -> None:
@@ -397,7 +398,7 @@ def _writer_main(mm, n_slots: int, free, filled, conn, parent_pid: int, log_args
             view.close()
         conn.send(("error", str(e).splitlines()[0] if str(e) else type(e).__name__))
         return
-    conn.send(("ready", None if view is None else view.port))  # the port bound (``port = 0``: a free one)
+    conn.send(("ready", None if view is None else view.where))  # the ports bound (``port = 0``: free ones)
     reader = _RingReader(mm, n_slots, free)
     try:
         while True:

@@ -9,16 +9,26 @@ state). A run's figures are groups of panels:
   space) what the reference channel carries against what the controller tracks, and
   the error, with the torques in a ``torque`` group (and the x-y path for task space);
 * ``estimates``: every ``*_hat`` internal, a_hat against the true parameters
-  (``hil.true_parameters``, stepping at a payload) when the log has them;
+  (``hil.true_parameters``, stepping at a payload) when the log has them. A 6-DOF arm
+  has dozens of parameters of very different sizes, so an estimate is split into panels
+  of at most ten entries (each its own colour and y scale): named parameters
+  (``upper_arm.Ixx``) one panel per link, others in consecutive runs of entries;
 * ``lyapunov``: V (or V_motion, V_force and their sum);
-* ``timing``: histograms of the lateness and compute time, with the overrun count.
+* ``timing``: histograms of the lateness and compute time, with the overrun count
+  (a lockstep run, always on time, only its compute time).
 
 Events other than start/stop are vertical lines with their kind on every time axis.
+Every legend sits outside its panel, right of it, so it never hides a curve; the
+figure's title gives the log's file name on a line of its own, wrapped to the width.
+``hil compare`` adds the settling tolerance as a band (around the reference, and
+around zero for the error) and a circle where each run settles, both as
+``hil analyze`` computes them, and draws task-space runs' paths together.
 ``OUT`` ending in .png (.svg, .pdf) is one file with every group; any other path is a
 folder holding one PNG per group.
 """
 from __future__ import annotations
 
+import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,10 +37,13 @@ import orjson
 
 from hil.analysis import TRACKED, Log, LogError, parse_window
 from hil.log import REFERENCE_KEYS
+from hil.log_reader import metadata_value
 
 FILE_SUFFIXES = (".png", ".svg", ".pdf")
 UNIT_TEXT = {"rad": "rad", "m": "m", "n": "N"}
 HIDDEN_EVENTS = ("start", "stop", "stop_action")
+MAX_PER_PANEL = 10  # estimate entries drawn in one panel: matplotlib's C0-C9 keep them apart
+TITLE_SIZE = 10  # [pt]; the width of a title line follows from it (see _wrap)
 
 
 class PlotError(LogError):
@@ -72,6 +85,10 @@ class Run:
     events: list[dict] = field(default_factory=list)
     path_xy: tuple[np.ndarray, np.ndarray] | None = None  # (reference, actual) positions in the plane
     path_axes: list | None = None  # the two task axes of path_xy, as in ``axes``
+    source: str = ""  # the log's file name
+    clock: str = "lockstep"
+    tolerance: list[float] | None = None  # per tracked axis: hil analyze's settling tolerance
+    settling_s: list[float | None] | None = None  # per tracked axis: hil analyze's settling time
 
     @property
     def error(self) -> np.ndarray:
@@ -103,8 +120,8 @@ def _true_parameters(log: Log, t: np.ndarray, count: int) -> tuple[list[str], np
         a = np.asarray(orjson.loads(meta["a"]), dtype=float)
         loaded = np.asarray(orjson.loads(meta["a_with_payload"]), dtype=float) if "a_with_payload" in meta else None
         at = float(meta.get("payload_at_s", "inf"))
-        release = meta.get("payload_release_s", "None")
-        release = np.inf if release in ("None", "", None) else float(release)
+        release = metadata_value(meta.get("payload_release_s", "null"))  # null (None in older logs): never
+        release = np.inf if release is None else float(release)
     except (KeyError, ValueError, TypeError):
         return None
     if count > a.size:
@@ -115,8 +132,9 @@ def _true_parameters(log: Log, t: np.ndarray, count: int) -> tuple[list[str], np
     return names[:count], values
 
 
-def run_signals(log: Log, window: str | None = None, label: str | None = None) -> Run:
-    """The signals of ``log`` inside ``window`` (``START:END`` s) that the figures draw."""
+def run_signals(log: Log, window: str | None = None, label: str | None = None, metrics: dict | None = None) -> Run:
+    """The signals of ``log`` inside ``window`` (``START:END`` s) that the figures draw;
+    ``metrics``, ``analyze_log``'s of the same window, gives the settling tolerance and times."""
     lo, hi = parse_window(window)
     js, ref, cmd, ctrl, tim = (log.topics.get(k, {}) for k in
                                ("/joint_state", "/reference", "/command", "/controller", "/timing"))
@@ -162,6 +180,15 @@ def run_signals(log: Log, window: str | None = None, label: str | None = None) -
     run.compute_us = np.asarray(tim["compute_us"][:n], dtype=float)[sel]
     run.overruns = int(np.sum(tim["overrun"][:n][sel]))
     run.period_us = 1e6 / float(log.config["loop"]["rate_hz"])
+    run.clock = log.config["loop"].get("clock", "lockstep")
+    run.source = log.path.name
+    if metrics is not None:
+        if metrics["task_axes"] is None:
+            run.tolerance = [metrics["tolerance"]] * len(run.axes)
+            run.settling_s = [j["settling_time_s"] for j in metrics["joints"]]
+        else:
+            run.tolerance = [a["tolerance"] for a in metrics["task_axes"]]
+            run.settling_s = [a["settling_time_s"] for a in metrics["task_axes"]]
     run.events = [e for e in log.events if e["kind"] not in HIDDEN_EVENTS and lo <= e["t_s"] <= hi]
     if space == "task" and reference.shape[1] >= 2:
         # a spatial task: the plane of the two axes the reference moves along most
@@ -181,6 +208,11 @@ def _mark_events(ax, events: list[dict], color="0.35") -> None:
         line.set_gid(f"event:{e['kind']}")
         ax.text(e["t_s"], 0.98, f" {e['kind']}", transform=trans, rotation=90, va="top", ha="right",
                 fontsize=7, color=color)
+
+
+def _legend(ax) -> None:
+    """The legend outside the panel, right of it: it never hides a curve."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=7)
 
 
 def _time_axis(ax, title: str, ylabel: str) -> None:
@@ -208,7 +240,7 @@ def _draw_torque(ax, run: Run, j: int) -> None:
     _limit_lines(ax, run.limits[j] if j < len(run.limits) else None)
     _time_axis(ax, f"{run.joints[j]} torque", "torque [N·m]")
     _mark_events(ax, run.events)
-    ax.legend(loc="upper right", fontsize=7)
+    _legend(ax)
 
 
 def _value_name(unit: str) -> str:
@@ -228,13 +260,13 @@ def _draw_tracking(fig, run: Run) -> None:
         ax.plot(run.t, run.actual[:, i], color="tab:blue", linewidth=1.0, label="actual")
         _time_axis(ax, f"{name} {kind}", f"{kind} [{u}]")
         _mark_events(ax, run.events)
-        ax.legend(loc="upper right", fontsize=7)
+        _legend(ax)
         ax = grid[1][i]
         ax.plot(run.t, err[:, i], color="tab:orange", linewidth=1.0, label=what)
         ax.axhline(0.0, color="0.5", linewidth=0.6, label="_zero")
         _time_axis(ax, f"{name} error", f"error [{u}]")
         _mark_events(ax, run.events)
-        ax.legend(loc="upper right", fontsize=7)
+        _legend(ax)
         if rows == 3:
             _draw_torque(grid[2][i], run, i)
 
@@ -250,29 +282,65 @@ def _draw_path(fig, run: Run) -> None:
     ref, act = run.path_xy
     ax.plot(ref[:, 0], ref[:, 1], color="black", linestyle="--", linewidth=1.0, label="reference")
     ax.plot(act[:, 0], act[:, 1], color="tab:blue", linewidth=1.0, label="actual")
-    ax.set_aspect("equal", adjustable="datalim")
+    _path_axis(ax, run.path_axes)
+
+
+def _path_axis(ax, path_axes: list) -> None:
+    ax.set_aspect("equal", adjustable="datalim")  # a circle stays round
     ax.set_title("path in the plane", fontsize=9)
-    ax.set_xlabel(f"{run.path_axes[0][0]} [m]")
-    ax.set_ylabel(f"{run.path_axes[1][0]} [m]")
+    ax.set_xlabel(f"{path_axes[0][0]} [m]")
+    ax.set_ylabel(f"{path_axes[1][0]} [m]")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=7)
+    _legend(ax)
+
+
+def _estimate_panels(run: Run) -> list[tuple[str, str, list[int]]]:
+    """(estimate, panel title, its entries) of each estimates panel: parameters named
+    ``link.name`` one panel per link, others consecutive runs; at most MAX_PER_PANEL each."""
+    panels = []
+    for name, (_, labels) in run.estimates.items():
+        links: dict[str, list[int]] = {}
+        for k, label in enumerate(labels):
+            links.setdefault(label.split(".")[0] if "." in label else "", []).append(k)
+        truth = " against the true values" if name in run.truth else ""
+        own = []
+        for link, entries in links.items():
+            parts = np.array_split(entries, -(-len(entries) // MAX_PER_PANEL))
+            for part in parts:
+                span = f"[{part[0]}-{part[-1]}]" if len(parts) > 1 else ""
+                own.append((name, f"{name} {link}".rstrip() + span + truth, [int(k) for k in part]))
+        if len(own) == 1:
+            own = [(name, f"parameter estimates {name}{truth}", own[0][2])]
+        panels += own
+    return panels
+
+
+def _grid_shape(count: int) -> tuple[int, int]:
+    """(rows, columns) of ``count`` panels, at most three side by side."""
+    cols = min(3, count)
+    return -(-count // cols), cols
 
 
 def _draw_estimates(fig, run: Run) -> None:
-    grid = fig.subplots(len(run.estimates), 1, squeeze=False, sharex=True)
-    for ax, (name, (values, labels)) in zip(grid[:, 0], run.estimates.items()):
-        colors = [f"C{k % 10}" for k in range(values.shape[1])]
-        for k in range(values.shape[1]):
-            ax.plot(run.t, values[:, k], color=colors[k], linewidth=1.0, label=labels[k])
+    panels = _estimate_panels(run)
+    rows, cols = _grid_shape(len(panels))
+    grid = fig.subplots(rows, cols, squeeze=False, sharex=True)
+    for ax in grid.flat[len(panels):]:  # the last row's empty places
+        ax.remove()
+    for ax in grid.flat[len(panels) - cols:len(panels)]:  # the lowest of each column keeps its time labels
+        ax.tick_params(labelbottom=True)
+    for ax, (name, title, entries) in zip(grid.flat, panels):
+        values, labels = run.estimates[name]
         truth = run.truth.get(name)
+        for c, k in enumerate(entries):
+            ax.plot(run.t, values[:, k], color=f"C{c}", linewidth=1.0, label=labels[k])
+            if truth is not None:
+                ax.plot(run.t, truth[:, k], color=f"C{c}", linestyle="--", linewidth=0.9, label="_true")
         if truth is not None:
-            for k in range(truth.shape[1]):
-                ax.plot(run.t, truth[:, k], color=colors[k], linestyle="--", linewidth=0.9, label="_true")
             ax.plot([], [], color="0.3", linestyle="--", linewidth=0.9, label="true value")
-        _time_axis(ax, f"parameter estimates {name}" + (" against the true values" if truth is not None else ""),
-                   f"{name} [model units]")
+        _time_axis(ax, title, f"{name} [model units]")
         _mark_events(ax, run.events)
-        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, ncol=1 + values.shape[1] // 12)
+        _legend(ax)
 
 
 def _draw_lyapunov(fig, run: Run) -> None:
@@ -281,22 +349,29 @@ def _draw_lyapunov(fig, run: Run) -> None:
         ax.plot(run.t, V, color=f"C{k}", linewidth=1.0, label=name)
     _time_axis(ax, "Lyapunov function", "V [J]" if run.space in ("joint", "task") else "V")
     _mark_events(ax, run.events)
-    ax.legend(loc="upper right", fontsize=7)
+    _legend(ax)
 
 
 def _draw_timing(fig, run: Run) -> None:
+    if run.clock == "lockstep":  # simulated time: every tick starts on time, nothing to histogram
+        _draw_compute(fig.subplots(1, 1), run, " (lockstep: no lateness)")
+        return
     a, b = fig.subplots(1, 2, squeeze=True)
     a.hist(run.lateness_us, bins=60, color="tab:purple", log=True, label="ticks")
     a.set_title(f"tick lateness: {run.overruns} overruns in {run.t.size} ticks", fontsize=9)
     a.set_xlabel("lateness [µs]")
     a.set_ylabel("ticks")
-    a.legend(loc="upper right", fontsize=7)
-    b.hist(run.compute_us, bins=60, color="tab:gray", log=True, label="ticks")
-    b.axvline(run.period_us, color="tab:red", linestyle="--", linewidth=1.0, label=f"period {run.period_us:g} µs")
-    b.set_title("compute time per tick", fontsize=9)
-    b.set_xlabel("compute time [µs]")
-    b.set_ylabel("ticks")
-    b.legend(loc="upper right", fontsize=7)
+    _legend(a)
+    _draw_compute(b, run)
+
+
+def _draw_compute(ax, run: Run, note: str = "") -> None:
+    ax.hist(run.compute_us, bins=60, color="tab:gray", log=True, label="ticks")
+    ax.axvline(run.period_us, color="tab:red", linestyle="--", linewidth=1.0, label=f"period {run.period_us:g} µs")
+    ax.set_title(f"compute time per tick{note}", fontsize=9)
+    ax.set_xlabel("compute time [µs]")
+    ax.set_ylabel("ticks")
+    _legend(ax)
 
 
 def run_groups(run: Run) -> list[tuple[str, object, int, int]]:
@@ -307,40 +382,49 @@ def run_groups(run: Run) -> list[tuple[str, object, int, int]]:
     if run.path_xy is not None:
         groups.append(("path", _draw_path, 2, 1))
     if run.estimates:
-        groups.append(("estimates", _draw_estimates, len(run.estimates), 1))
+        groups.append(("estimates", _draw_estimates, *_grid_shape(len(_estimate_panels(run)))))
     if run.lyapunov:
         groups.append(("lyapunov", _draw_lyapunov, 1, 1))
-    groups.append(("timing", _draw_timing, 1, 2))
+    groups.append(("timing", _draw_timing, 1, 1 if run.clock == "lockstep" else 2))
     return groups
 
 
-def _compose(groups, title: str, only: str | None = None):
-    """One Figure with every group as a subfigure (``only``: just that group, alone)."""
+def _wrap(text: str, width_in: float) -> str:
+    """``text`` wrapped to ``width_in`` inches of TITLE_SIZE type, breaking only at spaces
+    (a log's file name stays whole)."""
+    chars = int(width_in * 72 / (0.62 * TITLE_SIZE))  # 0.62 em: wider than DejaVu Sans' average glyph
+    return "\n".join(textwrap.fill(line, chars, break_long_words=False, break_on_hyphens=False)
+                     for line in text.splitlines())
+
+
+def _compose(groups, heading: str, names: str, only: str | None = None):
+    """One Figure with every group as a subfigure (``only``: just that group, alone), titled
+    ``heading`` (with the group's name) above the logs' file ``names``."""
     Figure, FigureCanvasAgg = _matplotlib()
     if only is not None:
         groups = [g for g in groups if g[0] == only]
         if not groups:
             raise PlotError(f"no figure {only!r}")
-    width = max(8.0, 4.2 * max(g[3] for g in groups) + 1.5)
+    width = max(8.0, 5.0 * max(g[3] for g in groups) + 1.0)  # a panel about 4 in, its legend beside it
     heights = [2.3 * g[2] + 0.6 for g in groups]
-    fig = Figure(figsize=(width, sum(heights)), layout="constrained")
+    fig = Figure(figsize=(width, sum(heights) + 0.3), layout="constrained")
     FigureCanvasAgg(fig)
-    fig.suptitle(title if only is None else f"{title}: {only}")
+    fig.suptitle(_wrap(f"{heading if only is None else f'{heading}: {only}'}\n{names}", width), fontsize=TITLE_SIZE)
     subs = [fig] if len(groups) == 1 else fig.subfigures(len(groups), 1, height_ratios=heights)
     for sub, (name, draw, _, _) in zip(subs, groups):
         draw(sub)
     return fig
 
 
-def _title(run: Run) -> str:
-    span = f"{run.t[0]:.3g}-{run.t[-1]:.3g} s"
-    return f"{run.label}, {run.space} space, {span}"
+def _heading(run: Run) -> str:
+    return f"{run.controller}, {run.space} space, {run.t[0]:.3g}-{run.t[-1]:.3g} s"
 
 
 def run_figure(log: Log, window: str | None = None, only: str | None = None):
     """The matplotlib Figure of one log (``only``: one group, e.g. ``"timing"``)."""
     run = run_signals(log, window)
-    return _compose([(n, lambda fig, d=d: d(fig, run), r, c) for n, d, r, c in run_groups(run)], _title(run), only)
+    groups = [(n, lambda fig, d=d: d(fig, run), r, c) for n, d, r, c in run_groups(run)]
+    return _compose(groups, _heading(run), run.source, only)
 
 
 # -- comparing runs -----------------------------------------------------------
@@ -349,34 +433,72 @@ def _same(a: np.ndarray, b: np.ndarray, ta: np.ndarray, tb: np.ndarray) -> bool:
     return a.shape == b.shape and np.array_equal(ta, tb) and np.allclose(a, b)
 
 
+def _reference_style(drawn: list, run: Run, ref: np.ndarray, color: str) -> dict | None:
+    """How to plot ``run``'s reference, or None when an equal one is drawn already (``drawn``:
+    (t, reference) of those): the first in black as "reference", others in their run's colour."""
+    if any(_same(ref, r, run.t, t) for t, r in drawn):
+        return None
+    shared = not drawn
+    drawn.append((run.t, ref))
+    return {"color": "black" if shared else color, "linestyle": "--", "linewidth": 1.0,
+            "label": "reference" if shared else f"reference ({run.label})"}
+
+
+def _mark_settling(ax, run: Run, i: int, y: np.ndarray, color: str) -> bool:
+    """A circle (gid ``settled:LABEL``) on ``y`` where the run settles on axis ``i``, at
+    hil analyze's settling time; False when it never does (or was not analysed)."""
+    settled = run.settling_s[i] if run.settling_s else None
+    if settled is None:
+        return False
+    k = min(int(np.searchsorted(run.t, settled)), run.t.size - 1)
+    ax.plot(run.t[k], y[k], marker="o", markersize=7, markerfacecolor="none", markeredgewidth=1.5, color=color,
+            linestyle="none", label="_settled", gid=f"settled:{run.label}")
+    return True
+
+
 def _compare_draw(runs: list[Run], what: str):
-    """Drawer of one row of the comparison: ``position``, ``error`` or ``torque``."""
+    """Drawer of one row of the comparison: ``position``, ``error`` or ``torque``; the first
+    two with the settling tolerance as a band and a circle where each run settles."""
     names = _compare_columns(runs, what)
 
     def draw(fig):
         grid = fig.subplots(1, len(names), squeeze=False, sharex=True)
         for col, (name, unit) in enumerate(names):
             ax = grid[0][col]
+            u = _unit(unit)
             drawn = []  # references already drawn: (t, values)
+            bands = []  # tolerances already drawn around zero
+            settled = False
             for k, run in enumerate(runs):
                 color = f"C{k % 10}"
                 own = run.joints if what == "torque" else [a[0] for a in run.axes]
                 if name not in own:
                     continue
                 idx = own.index(name)
+                tol = run.tolerance[idx] if run.tolerance and what != "torque" else None
                 if what == "position":
                     ref = run.reference[:, idx]
-                    if not any(_same(ref, r, run.t, t) for t, r in drawn):
-                        shared = not drawn
-                        ax.plot(run.t, ref, color="black" if shared else color, linestyle="--", linewidth=1.0,
-                                label="reference" if shared else f"reference ({run.label})")
-                        drawn.append((run.t, ref))
-                    ax.plot(run.t, run.actual[:, idx], color=color, linewidth=1.0, label=run.label)
+                    if (style := _reference_style(drawn, run, ref, color)) is not None:
+                        ax.plot(run.t, ref, **style)
+                        if tol is not None:
+                            whose = style["label"][len("reference"):]  # "" or " (LABEL)"
+                            ax.fill_between(run.t, ref - tol, ref + tol, color=style["color"], alpha=0.12,
+                                            linewidth=0, label=f"tolerance ±{tol:g} {u}{whose}")
+                    y = run.actual[:, idx]
                 elif what == "error":
-                    ax.plot(run.t, run.error[:, idx], color=color, linewidth=1.0, label=run.label)
+                    if tol is not None and tol not in bands:
+                        ax.axhspan(-tol, tol, color="0.5", alpha=0.2, linewidth=0, label=f"tolerance ±{tol:g} {u}")
+                        bands.append(tol)
+                    y = run.error[:, idx]
                 else:
-                    ax.plot(run.t, run.torque[:, idx], color=color, linewidth=1.0, label=run.label)
+                    y = run.torque[:, idx]
+                ax.plot(run.t, y, color=color, linewidth=1.0, label=run.label)
+                if what != "torque":
+                    settled |= _mark_settling(ax, run, idx, y, color)
                 _mark_events(ax, run.events, color=color)
+            if settled:  # one legend entry for every run's circle
+                ax.plot([], [], marker="o", markerfacecolor="none", color="0.3", linestyle="none",
+                        label="settling time")
             if what == "torque":
                 lims = {run.limits[run.joints.index(name)] for run in runs
                         if name in run.joints and run.joints.index(name) < len(run.limits)}
@@ -384,14 +506,13 @@ def _compare_draw(runs: list[Run], what: str):
                     _limit_lines(ax, lim)
                 _time_axis(ax, f"{name} torque", "torque [N·m]")
             else:
-                u = _unit(unit)
                 kind = _value_name(unit)
                 if what == "position":
                     _time_axis(ax, f"{name} {kind}", f"{kind} [{u}]")
                 else:
                     ax.axhline(0.0, color="0.5", linewidth=0.6, label="_zero")
                     _time_axis(ax, f"{name} error", f"error [{u}]")
-            ax.legend(loc="upper right", fontsize=7)
+            _legend(ax)
 
     return draw, len(names)
 
@@ -406,18 +527,46 @@ def _compare_columns(runs: list[Run], what: str) -> list[tuple[str, str]]:
     return seen
 
 
-def compare_figure(runs: list[Run], only: str | None = None):
-    """The Figure of several runs on one time axis: position (or what the reference
-    carries) with the reference, error and torque, one column per joint or axis."""
-    spaces = sorted({r.space for r in runs})
-    if len(spaces) > 1:
-        raise PlotError(f"cannot plot runs in different reference spaces together ({', '.join(spaces)})")
+def _compare_path(runs: list[Run]):
+    """Drawer of the runs' paths in their plane, or None unless every run has one, in one plane."""
+    plane = runs[0].path_axes
+    if plane is None or any(r.path_axes != plane for r in runs):
+        return None
+
+    def draw(fig):
+        ax = fig.subplots(1, 1)
+        drawn = []
+        for k, run in enumerate(runs):
+            ref, act = run.path_xy
+            if (style := _reference_style(drawn, run, ref, f"C{k % 10}")) is not None:
+                ax.plot(ref[:, 0], ref[:, 1], **style)
+            ax.plot(act[:, 0], act[:, 1], color=f"C{k % 10}", linewidth=1.0, label=run.label)
+        _path_axis(ax, plane)
+
+    return draw
+
+
+def compare_groups(runs: list[Run]) -> list[tuple[str, object, int, int]]:
+    """The rows of the comparison, as :func:`run_groups`: position, error, torque and, for
+    task-space runs, the path."""
     groups = []
     for what in ("position", "error", "torque"):
         draw, cols = _compare_draw(runs, what)
         groups.append((what, draw, 1, cols))
-    title = " vs ".join(r.label for r in runs)
-    return _compose(groups, title, only)
+    if (path := _compare_path(runs)) is not None:
+        groups.append(("path", path, 2, 1))
+    return groups
+
+
+def compare_figure(runs: list[Run], only: str | None = None):
+    """The Figure of several runs on one time axis: position (or what the reference
+    carries) with the reference, error and torque, one column per joint or axis, and
+    task-space runs' paths."""
+    spaces = sorted({r.space for r in runs})
+    if len(spaces) > 1:
+        raise PlotError(f"cannot plot runs in different reference spaces together ({', '.join(spaces)})")
+    return _compose(compare_groups(runs), " vs ".join(r.label for r in runs), ", ".join(r.source for r in runs),
+                    only)
 
 
 # -- writing ------------------------------------------------------------------
@@ -463,7 +612,8 @@ def plot_run(log: Log, out: str | Path, window: str | None = None) -> list[Path]
     """Write the figures of one log to ``out`` (a file, or a folder: one PNG per group)."""
     run = run_signals(log, window)
     groups = [(n, lambda fig, d=d: d(fig, run), r, c) for n, d, r, c in run_groups(run)]
-    return _write(out, lambda only: _compose(groups, _title(run), only), [g[0] for g in groups], log.path.stem)
+    return _write(out, lambda only: _compose(groups, _heading(run), run.source, only), [g[0] for g in groups],
+                  log.path.stem)
 
 
 def plot_compare(runs: list[Run], out: str | Path) -> list[Path]:
@@ -471,4 +621,4 @@ def plot_compare(runs: list[Run], out: str | Path) -> list[Path]:
     spaces = {r.space for r in runs}
     if len(spaces) > 1:
         raise PlotError(f"cannot plot runs in different reference spaces together ({', '.join(sorted(spaces))})")
-    return _write(out, lambda only: compare_figure(runs, only), ["position", "error", "torque"], "compare")
+    return _write(out, lambda only: compare_figure(runs, only), [g[0] for g in compare_groups(runs)], "compare")

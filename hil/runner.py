@@ -24,6 +24,7 @@ from hil.clock import LockstepClock, RealtimeClock, measure_floor
 from hil.errors import InputError, RunStopped
 from hil.config import Config, ConfigError
 from hil.log import TICK_TOPIC, LogWriterError, McapLog
+from hil.viz import ArmScene
 from hil.log_writer import RingLog
 from hil.loop import LoopResult, run_loop
 from hil.safety import SafetyLayer, SafetyLimits
@@ -129,7 +130,7 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         force: bool = False) -> RunResult:
     """Run the loop for ``cfg``. However it ends, every driver gets its stop action
     and leaves torque mode, the simulated plant stops, and the log is closed.
-    ``announce(live_url)`` is called once everything is open (``live_url``: where the live
+    ``announce(live_where)`` is called once everything is open (``live_where``: where the live
     view listens, or None), just before the drivers are
     enabled. ``result`` (optional) counts the ticks even when the run raises;
     ``plant_hook(plant)`` sees an in-process simulated plant (tests, the fault matrix).
@@ -183,8 +184,8 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         result = LoopResult() if result is None else result
         stack.callback(_stop, arm, clock, log, cfg, result)
         if floor is not None:
-            log.metadata("hil.timing_floor", {"duration_s": repr(cfg.loop.floor_s),
-                                              **{k: repr(float(v)) for k, v in floor.items()}})
+            log.metadata("hil.timing_floor", {k: orjson.dumps(float(v)).decode()
+                                              for k, v in {"duration_s": cfg.loop.floor_s, **floor}.items()})
         if not lockstep:
             stack.enter_context(_realtime_process(cfg.loop, log))
         wall0 = time.perf_counter()
@@ -192,8 +193,7 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
             for link in links:
                 link.connect(clock.settle)
             if announce is not None:
-                port = getattr(log, "live_port", None) or getattr(getattr(log, "live", None), "port", None)
-                announce(None if live_port is None else f"ws://127.0.0.1:{port}")
+                announce(getattr(log, "live_where", None) or getattr(getattr(log, "live", None), "where", None))
             arm.enable(clock)
             clock.start()
             log.event(0.0, "start", f"{cfg.controller_kind} on {len(cfg.joints)} joints, "
@@ -291,15 +291,14 @@ def safety_layer(cfg: Config) -> SafetyLayer:
 
 
 def _true_parameters(cfg: Config) -> dict[str, str]:
-    """The simulated arm's parameter vector a (and with friction), before and after a payload."""
+    """The simulated arm's parameter vector a (and with friction), before and after a
+    payload; each value JSON text (a release time that never comes is ``null``)."""
     model, payload = cfg.model, cfg.plant.payload
-    out = {"names": orjson.dumps(model.parameter_names(True)).decode(),
-           "a": orjson.dumps(model.parameters(True).tolist()).decode()}
+    out = {"names": model.parameter_names(True), "a": model.parameters(True).tolist()}
     if payload is not None:
-        out["a_with_payload"] = orjson.dumps(model.with_tip_mass(payload.mass).parameters(True).tolist()).decode()
-        out["payload_at_s"] = str(payload.at_s)
-        out["payload_release_s"] = str(payload.release_s)
-    return out
+        out |= {"a_with_payload": model.with_tip_mass(payload.mass).parameters(True).tolist(),
+                "payload_at_s": payload.at_s, "payload_release_s": payload.release_s}
+    return {k: orjson.dumps(v).decode() for k, v in out.items()}
 
 
 def joint_slots(cfg: Config) -> list[tuple[int, int]]:
@@ -341,7 +340,8 @@ def _open_log(stack: contextlib.ExitStack, cfg: Config, path: Path, controller, 
     ``[log] writer = "process"``: a writer process, which also serves the live view;
     "inline": the loop's thread writes (the live view in a thread of its own)."""
     args = (path, cfg.resolved, cfg.joint_names, controller.internals, cfg.log.flush_interval_s)
-    on_error = {"on_write_error": cfg.log.on_write_error, "warn": _warn}
+    scene = ArmScene.of(cfg.model, cfg.trajectory.space, cfg.log.scene_rate_hz) if cfg.log.scene_rate_hz > 0 else None
+    on_error = {"on_write_error": cfg.log.on_write_error, "warn": _warn, "scene": scene}
     if cfg.log.writer == "process":
         log = RingLog(*args, blocking=lockstep, reference_space=cfg.trajectory.space,
                       live=None if live_port is None else {"port": live_port}, **on_error)

@@ -57,6 +57,8 @@ def attach(cfg, stack: contextlib.ExitStack) -> Attached:
             channels[k] = os.ttyname(slave)
             device_ends.append(HspDevicePort(master, peer_fd=slave))
         else:
+            # Without the bus's python-can options: they set up the host's adapter (its filters,
+            # queue, echo), not the simulated drivers' end, which takes whatever the host sends.
             device_ends.append(open_can_bus(b.interface, b.channel, b.bitrate))
             stack.callback(device_ends[-1].shutdown)
     return Attached(cfg, channels, None, device_ends)

@@ -81,6 +81,19 @@ def run_realtime_or_skip(cfg, path):
     except SafetyStop as e:
         # a tick a whole period late means late torques: a stop after one is the machine's doing
         held, how = rate_held(path, max_lateness_us=1e6 * cfg.loop.period_s)
+        if held and (late := late_replies(path)):  # a plant process keeps its own clock: starved, it answers late
+            held, how = False, f"{late} replies 3 or more ticks late in the 200 ticks before the stop"
         if not held:
             pytest.skip(f"the machine did not keep up ({how}); the run stopped: {e}")
         raise
+
+
+def late_replies(path, window: int = 200, min_ticks: int = 3) -> int:
+    """Replies that came ``min_ticks`` or more ticks late in the ``window`` ticks before the
+    last tick every joint was fresh. A plant process keeps its own clock; on an idle
+    machine its replies come a tick or two late now and then (SLCAN's jitter), starved
+    they come later."""
+    from hil.analysis import read_log
+    age = read_log(path, topics=("/joint_state",)).topics["/joint_state"]["age_ticks"]
+    fresh = [k for k in range(len(age)) if (age[k] == 0).all()]
+    return int((age[max(0, fresh[-1] - window):fresh[-1]] >= min_ticks).sum()) if fresh else 0

@@ -176,11 +176,11 @@ def test_export_csv_has_a_row_per_tick_and_a_column_per_signal(tmp_path):
     with open(tmp_path / "e.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 200
-    assert {"t_s", "joint_state.position_rad[0]", "joint_state.position_rad[1]", "command.torque_nm[1]",
-            "reference.position_rad[0]", "timing.lateness_us", "controller.tau_g[0]"} <= set(rows[0])
+    assert {"t_s", "joint_state.shoulder.position_rad", "joint_state.elbow.position_rad", "command.elbow.torque_nm",
+            "reference.shoulder.position_rad", "timing.lateness_us", "controller.shoulder.tau_g"} <= set(rows[0])
     ref = read_log(log)
-    assert float(rows[150]["joint_state.position_rad[1]"]) == ref.topics["/joint_state"]["position_rad"][150, 1]
-    assert float(rows[-1]["t_s"]) == pytest.approx(0.199)
+    assert float(rows[150]["joint_state.elbow.position_rad"]) == ref.topics["/joint_state"]["position_rad"][150, 1]
+    assert float(rows[-1]["t_s"]) == ref.topics["/timing"]["t_s"][-1] == pytest.approx(0.199)
 
 
 def test_sigkill_of_the_loop_leaves_a_whole_log_to_the_last_tick(tmp_path):

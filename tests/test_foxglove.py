@@ -1,8 +1,9 @@
 """Logs as Foxglove Studio and Lichtblick read them: every channel of every shipped
 config's log through Studio's own MCAP parser (mcap-support's parseChannel and
 parseJsonSchema, from the @foxglove/studio-base npm package, over @mcap/core's
-reader with CRC checks), every message deserialized, and no field of a message
-missing from the schema the app derives (a field it does not declare cannot be plotted)."""
+reader with CRC checks), every message deserialized (JSON and the SDK's protobuf
+schemas alike), and no field of a message missing from the schema the app derives (a
+field it does not declare cannot be plotted)."""
 import json
 import tomllib
 
@@ -48,7 +49,7 @@ def test_every_channel_of_every_shipped_log_parses_in_foxglove_studio(shipped_lo
     assert len(shipped_logs) >= 20
     for name, (path, ticks) in shipped_logs.items():
         channels = {c["topic"]: c for c in read[str(path)]["channels"]}
-        assert {"/tick", "/events"} <= set(channels), name
+        assert set(channels) == {"/tick", "/events", "/log", "/tf", "/scene"}, name
         for topic, c in channels.items():
             assert c["error"] is None, (name, topic, c["error"])
             assert c["missing"] == [], (name, topic, c["missing"])

@@ -28,7 +28,6 @@ from hil.safety import SafeCommand
 from hil.signals import JointState, Reference
 
 ROOT = Path(__file__).resolve().parents[1]
-LAYOUT = ROOT / "configs" / "foxglove" / "hil_layout.json"
 TOPICS = {TICK_TOPIC, "/events"}
 JOINTS = ["shoulder", "elbow"]
 INTERNALS = CONTROLLERS["slotine_li"].internals  # ("S", "a_hat", "V", "frozen")
@@ -171,67 +170,7 @@ def per_call_us(fn, n: int) -> np.ndarray:
     return out
 
 
-# -- the layout ----------------------------------------------------------------
-PATH = re.compile(r"^(?P<topic>/[A-Za-z0-9_/]+?)(?:\.(?P<field>[A-Za-z_][A-Za-z0-9_.]*?)(?:\[(?P<index>\d+)\])?)?$")
-
-
-def layout_paths(layout: dict) -> list[str]:
-    paths = []
-    for panel_id, config in layout["configById"].items():
-        kind = panel_id.split("!")[0]
-        if kind in ("Plot", "StateTransitions"):
-            paths += [p["value"] for p in config["paths"]]
-        elif kind == "RawMessages":
-            paths.append(config["topicPath"])
-    return paths
-
-
-def mosaic_leaves(node) -> list[str]:
-    if isinstance(node, str):
-        return [node]
-    assert node["direction"] in ("row", "column") and 0 < node["splitPercentage"] < 100
-    return mosaic_leaves(node["first"]) + mosaic_leaves(node["second"])
-
-
-def test_layout_is_a_foxglove_layout_whose_paths_are_all_logged_fields():
-    import foxglove.layouts as fl  # the SDK's layout model: the panel config keys the app knows
-
-    layout = json.loads(LAYOUT.read_text())
-    assert set(layout) == {"configById", "globalVariables", "userNodes", "playbackConfig", "layout"}
-    assert sorted(mosaic_leaves(layout["layout"])) == sorted(layout["configById"])  # every panel placed once
-    known = {"Plot": {*fl.PlotConfig()._to_dict()}, "StateTransitions": {*fl.StateTransitionsConfig()._to_dict()},
-             "RawMessages": {*fl.RawMessagesConfig()._to_dict()}}
-    series_keys = {"Plot": {*fl.PlotSeries()._to_dict()}, "StateTransitions": {*fl.StateTransitionsSeries()._to_dict()}}
-    for panel_id, config in layout["configById"].items():
-        kind = panel_id.split("!")[0]
-        assert set(config) - {"foxglovePanelTitle"} <= known[kind], panel_id
-        for series in config.get("paths", []):
-            assert set(series) <= series_keys[kind], panel_id
-
-    paths = layout_paths(layout)
-    for want in ("/tick.joint_state.position_rad[0]", "/tick.reference.position_rad[0]",
-                 "/tick.joint_state.position_rad[1]", "/tick.reference.position_rad[1]", "/tick.command.torque_nm[0]",
-                 "/tick.command.requested_nm[1]", "/tick.timing.lateness_us", "/tick.timing.compute_us",
-                 "/tick.controller.V", "/events"):
-        assert want in paths
-    written = schemas()
-    for path in paths:
-        m = PATH.match(path)
-        assert m, f"not a topic.field[i] path: {path}"
-        assert m["topic"] in written, f"{path}: the log writes no topic {m['topic']}"
-        if m["field"] is None:
-            continue
-        prop = written[m["topic"]]
-        for name in m["field"].split("."):
-            prop = prop.get("properties", {}).get(name)
-            assert prop is not None, f"{path}: {m['topic']} has no field {m['field']}"
-        types = prop["type"] if isinstance(prop["type"], list) else [prop["type"]]
-        if m["index"] is not None:
-            assert "array" in types and int(m["index"]) < len(JOINTS), path
-        else:
-            assert {"number", "string", "boolean"} & set(types), f"{path}: not a scalar"
-
-
+# -- the schemas (the layout's paths against them: tests/test_layout.py) ----------
 def test_layout_check_catches_a_field_the_log_does_not_write():
     tick = schemas()[TICK_TOPIC]["properties"]
     assert "position_rad" in tick["joint_state"]["properties"]

@@ -37,8 +37,8 @@ def test_a_log_as_a_dataframe(tmp_path):
     from hil.analysis import tick_table, to_dataframe
     log = read_log(run(load_config(CONFIGS / "two_link_pd.toml", ["loop.duration_s=0.3"]), tmp_path / "d.mcap").log_path)
     df = to_dataframe(log)
-    assert len(df) == 300 and list(df.columns) == list(tick_table(log))
-    np.testing.assert_array_equal(df["joint_state.position_rad[1]"].to_numpy(), log.topics["/joint_state"]["position_rad"][:, 1])
+    assert len(df) == 300 and df.index.name == "t_s" and list(df.columns) == list(tick_table(log))[1:]
+    np.testing.assert_array_equal(df["joint_state.elbow.position_rad"].to_numpy(), log.topics["/joint_state"]["position_rad"][:, 1])
 
 
 

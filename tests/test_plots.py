@@ -1,8 +1,12 @@
 """Figures and comparisons of logs: ``hil analyze --plot`` and ``hil compare``."""
 import json
+import re
+import shlex
+import shutil
 import struct
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,12 +15,13 @@ pytest.importorskip("matplotlib")
 
 from hil import cli  # noqa: E402
 from hil.analysis import analyze, read_log  # noqa: E402
-from hil.compare import compare, format_table  # noqa: E402
+from hil.compare import compare, format_table, load_runs, run_labels  # noqa: E402
 from hil.config import load_config  # noqa: E402
 from hil.plots import compare_figure, run_figure, run_signals  # noqa: E402
-from hil.runner import run  # noqa: E402
+from hil.runner import claim_log_path, run  # noqa: E402
 
-from conftest import CONFIGS  # noqa: E402
+from conftest import CONFIGS, ROOT, run_realtime_or_skip  # noqa: E402
+from test_urdf_config import ARM6, ARM6_LOCKSTEP  # noqa: E402
 
 PAYLOAD_AT = 0.4
 FIG11 = ("fig11_pid", "fig11_mrac", "fig11_pid_mrac")
@@ -66,17 +71,37 @@ def _event_times(ax, kind):
     return [ln.get_xdata()[0] for ln in ax.get_lines() if ln.get_gid() == f"event:{kind}"]
 
 
+def _compare_runs(paths, tol=None):
+    """The runs as ``hil compare --plot`` draws them: labelled and analysed by load_runs."""
+    logs_, rows = load_runs(paths, tol=tol)
+    return [run_signals(log, None, row["label"], row) for log, row in zip(logs_, rows)], rows
+
+
+def _suptitle(fig):
+    (title,) = [t for t in fig.texts if t.get_text() == fig.get_suptitle()]
+    return title
+
+
+def _assert_equal_scale(fig, ax):
+    """One metre is as long on the x axis as on the y axis, as drawn."""
+    assert ax.get_aspect() == 1.0 and ax.get_adjustable() == "datalim"
+    fig.canvas.draw()
+    box = ax.get_window_extent()
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    assert (x1 - x0) / box.width == pytest.approx((y1 - y0) / box.height, rel=1e-3)
+
+
 # -- one run ------------------------------------------------------------------
 
 def test_joint_space_figure(logs):
     log = read_log(logs["sim"])
     fig = run_figure(log)
     axes = _by_title(fig)
-    # 2 joints x (position, error, torque), a_hat, V, two timing histograms
-    assert len(fig.axes) == 10
+    # 2 joints x (position, error, torque), a_hat, V, the compute histogram (lockstep: no lateness)
+    assert len(fig.axes) == 9
     assert set(axes) == {"shoulder position", "shoulder error", "shoulder torque", "elbow position", "elbow error",
                          "elbow torque", "parameter estimates a_hat against the true values", "Lyapunov function",
-                         "tick lateness: 0 overruns in 800 ticks", "compute time per tick"}
+                         "compute time per tick (lockstep: no lateness)"}
     q = log.topics["/joint_state"]["position_rad"]
     q_d = log.topics["/reference"]["position_rad"]
     for i, joint in enumerate(("shoulder", "elbow")):
@@ -118,13 +143,30 @@ def test_estimates_against_the_true_parameters(logs):
     assert V.get_ylabel() == "V [J]" and np.array_equal(_line(V, "V").get_ydata(), log.topics["/controller"]["V"])
 
 
-def test_timing_panel(logs):
-    fig = run_figure(read_log(logs["sim"]), only="timing")
-    lateness, compute = fig.axes
-    assert lateness.get_title() == "tick lateness: 0 overruns in 800 ticks"
-    assert lateness.get_xlabel() == "lateness [µs]" and compute.get_xlabel() == "compute time [µs]"
-    assert sum(p.get_height() for p in lateness.patches) == 800
+def test_a_lockstep_run_has_no_lateness_histogram(logs):
+    """Lockstep ticks start on time by construction: only the compute time is drawn."""
+    log = read_log(logs["sim"])
+    assert log.config["loop"]["clock"] == "lockstep"
+    (compute,) = run_figure(log, only="timing").axes
+    assert compute.get_title() == "compute time per tick (lockstep: no lateness)"
+    assert compute.get_xlabel() == "compute time [µs]"
+    assert sum(p.get_height() for p in compute.patches) == 800
     assert _legend(compute) == ["ticks", "period 1000 µs"]
+    assert not any(ax.get_xlabel() == "lateness [µs]" for ax in run_figure(log).axes)
+
+
+def test_a_realtime_run_has_its_lateness_histogram(tmp_path):
+    cfg = load_config(CONFIGS / "two_link_sim.toml", ['loop.clock="realtime"', "loop.duration_s=0.3",
+                                                      "loop.floor_s=0"])
+    log = read_log(run_realtime_or_skip(cfg, tmp_path / "rt.mcap").log_path)
+    lateness, compute = run_figure(log, only="timing").axes
+    overruns = int(np.sum(log.topics["/timing"]["overrun"]))
+    assert lateness.get_title() == f"tick lateness: {overruns} overruns in 300 ticks"
+    assert lateness.get_xlabel() == "lateness [µs]" and compute.get_title() == "compute time per tick"
+    assert sum(p.get_height() for p in lateness.patches) == sum(p.get_height() for p in compute.patches) == 300
+    late = log.topics["/timing"]["lateness_us"]
+    edges = [p.get_x() for p in lateness.patches]
+    assert min(edges) == pytest.approx(late.min()) and late.max() > 0
 
 
 def test_window_restricts_every_time_axis(logs):
@@ -134,7 +176,8 @@ def test_window_restricts_every_time_axis(logs):
             x = np.concatenate([ln.get_xdata() for ln in ax.get_lines() if ln.get_gid() is None
                                 and not ln.get_label().startswith("_") and len(ln.get_xdata()) > 2])
             assert x.min() >= 0.2 and x.max() <= 0.5
-    assert _by_title(fig)["tick lateness: 0 overruns in 301 ticks"]
+    compute = _by_title(fig)["compute time per tick (lockstep: no lateness)"]
+    assert sum(p.get_height() for p in compute.patches) == 301
 
 
 def test_task_space_plots_the_reference_channel(logs):
@@ -151,6 +194,7 @@ def test_task_space_plots_the_reference_channel(logs):
         assert np.array_equal(_line(ax, "actual").get_ydata(), x[:, i])
     path = axes["path in the plane"]
     assert (path.get_xlabel(), path.get_ylabel()) == ("x [m]", "y [m]")
+    _assert_equal_scale(fig, path)
 
     hybrid = _by_title(run_figure(read_log(logs["hybrid"])))
     assert hybrid["s position"].get_ylabel() == "position [m]" and hybrid["f_n force"].get_ylabel() == "force [N]"
@@ -169,6 +213,72 @@ def test_a_spatial_circle_is_drawn_in_its_own_plane(tmp_path):
     assert (path.get_xlabel(), path.get_ylabel()) == ("x [m]", "z [m]")
     ref = log.topics["/reference"]["position_m"]
     assert np.array_equal(_line(path, "reference").get_ydata(), ref[:, 2])
+
+
+def test_estimates_of_a_6_dof_arm_one_panel_per_link(tmp_path):
+    """arm6's 42 a_hat entries: one panel per link (the names' prefix), each entry against its truth."""
+    log = read_log(run(load_config(ARM6, [*ARM6_LOCKSTEP, "loop.duration_s=0.2"]), tmp_path / "arm6.mcap").log_path)
+    names = json.loads(log.metadata["hil.true_parameters"]["names"])
+    a_hat = log.topics["/controller"]["a_hat"]
+    assert a_hat.shape[1] == len(names) == 42
+    fig = run_figure(log, only="estimates")
+    links = list(dict.fromkeys(n.split(".")[0] for n in names))
+    assert links == ["turret", "upper_arm", "forearm", "wrist1", "wrist2", "flange", "D"]
+    assert [ax.get_title() for ax in fig.axes] == [f"a_hat {link} against the true values" for link in links]
+    truth = json.loads(log.metadata["hil.true_parameters"]["a"])
+    for ax, link in zip(fig.axes, links):
+        mine = [k for k, n in enumerate(names) if n.split(".")[0] == link]
+        assert _legend(ax) == [names[k] for k in mine] + ["true value"]
+        assert len(mine) <= 10 and len({_line(ax, names[k]).get_color() for k in mine}) == len(mine)
+        for k in mine:
+            assert np.array_equal(_line(ax, names[k]).get_ydata(), a_hat[:, k])
+        dashed = [ln.get_ydata() for ln in ax.get_lines() if ln.get_label() == "_true"]
+        assert np.allclose([d[0] for d in dashed], [truth[k] for k in mine])  # no payload before 5 s
+    assert sum(len(_legend(ax)) - 1 for ax in fig.axes) == 42
+
+
+def test_unnamed_estimates_in_runs_of_ten(tmp_path):
+    """arm6 under PID+MRAC: m_hat (21 entries) and n_hat (39) have no names, so consecutive runs."""
+    cfg = load_config(CONFIGS / "arm6_pid_mrac.toml", ["loop.duration_s=0.1"])
+    assert cfg.loop.clock == "lockstep"
+    log = read_log(run(cfg, tmp_path / "mrac6.mcap").log_path)
+    axes = _by_title(run_figure(log, only="estimates"))
+    assert list(axes) == ["m_hat[0-6]", "m_hat[7-13]", "m_hat[14-20]",
+                          "n_hat[0-9]", "n_hat[10-19]", "n_hat[20-29]", "n_hat[30-38]"]
+    n_hat = log.topics["/controller"]["n_hat"]
+    assert _legend(axes["n_hat[30-38]"]) == [f"n_hat[{k}]" for k in range(30, 39)]
+    assert np.array_equal(_line(axes["n_hat[30-38]"], "n_hat[38]").get_ydata(), n_hat[:, 38])
+
+
+def _assert_legends_clear(fig):
+    """Every legend right of its own panel, inside the figure, over no other panel."""
+    fig.canvas.draw()
+    boxes = {ax: ax.get_window_extent() for ax in fig.axes}
+    legends = [ax for ax in fig.axes if ax.get_legend() is not None]
+    assert legends
+    for ax in legends:
+        box = ax.get_legend().get_window_extent()
+        assert box.x0 >= boxes[ax].x1 and box.x1 <= fig.bbox.x1, ax.get_title()
+        assert not any(box.overlaps(b) for other, b in boxes.items() if other is not ax), ax.get_title()
+
+
+def test_legends_sit_clear_of_the_curves(logs):
+    for name in ("sim", "task", "hybrid"):
+        _assert_legends_clear(run_figure(read_log(logs[name])))
+    _assert_legends_clear(compare_figure(_compare_runs([logs[n] for n in FIG11], tol=0.5)[0]))
+
+
+def test_the_title_names_a_timestamped_log_whole(logs, tmp_path):
+    """The log's file name on its own line, wrapped (never cut) to the figure's width."""
+    stamped = tmp_path / "two_link_operational_space-20261216-065727-1.mcap"
+    shutil.copyfile(logs["task"], stamped)
+    fig = run_figure(read_log(stamped), only="timing")  # the narrowest figure
+    lines = fig.get_suptitle().splitlines()
+    assert lines[0].startswith("operational_space, task space, 0-0.") and lines[0].endswith(" s: timing")
+    assert lines[-1] == stamped.name
+    fig.canvas.draw()
+    box = _suptitle(fig).get_window_extent()
+    assert fig.bbox.x0 <= box.x0 and box.x1 <= fig.bbox.x1 and box.y1 <= fig.bbox.y1
 
 
 def test_analyze_plot_writes_a_png_and_keeps_json_clean(logs, tmp_path):
@@ -228,18 +338,76 @@ def test_compare_table(logs):
 def test_compare_figure_draws_the_paper_comparison(logs):
     logs_ = [read_log(logs[n]) for n in FIG11]
     labels = [f"{k} ({n})" for k, n in zip(("pid", "mrac", "pid_mrac"), FIG11)]
-    fig = compare_figure([run_signals(log, label=label) for log, label in zip(logs_, labels)])
+    runs, rows = _compare_runs([logs[n] for n in FIG11])
+    assert [r.label for r in runs] == labels
+    assert all(j["settling_time_s"] is None for row in rows for j in row["joints"])  # 1.5 s: none settles in 0.02
+    fig = compare_figure(runs)
     axes = _by_title(fig)
     assert set(axes) == {"joint1 position", "joint1 error", "joint1 torque"} and len(fig.axes) == 3
     pos, err, tau = axes["joint1 position"], axes["joint1 error"], axes["joint1 torque"]
-    assert _legend(pos) == ["reference", *labels]  # the shared step is drawn once
-    assert _legend(err) == labels and _legend(tau) == [*labels, "limit ±40 N·m"]
+    assert _legend(pos) == ["reference", "tolerance ±0.02 rad", *labels]  # the shared step is drawn once
+    assert _legend(err) == ["tolerance ±0.02 rad", *labels] and _legend(tau) == [*labels, "limit ±40 N·m"]
     assert (pos.get_ylabel(), err.get_ylabel(), tau.get_ylabel()) == ("position [rad]", "error [rad]", "torque [N·m]")
     for log, label in zip(logs_, labels):
         q = log.topics["/joint_state"]["position_rad"][:, 0]
         assert np.array_equal(_line(pos, label).get_ydata(), q)
         assert np.array_equal(_line(tau, label).get_ydata(), log.topics["/command"]["torque_nm"][:, 0])
     assert np.array_equal(_line(pos, "reference").get_ydata(), logs_[0].topics["/reference"]["position_rad"][:, 0])
+    title = fig.get_suptitle()
+    assert title.startswith(" vs ".join(labels)) and all(Path(logs[n]).name in title for n in FIG11)
+
+
+def test_compare_draws_the_tolerance_band_and_where_each_run_settles(logs):
+    """The band and the circles are hil analyze's tolerance and settling times (here --tol 0.5)."""
+    runs, rows = _compare_runs([logs[n] for n in FIG11], tol=0.5)
+    axes = _by_title(compare_figure(runs))
+    pos, err = axes["joint1 position"], axes["joint1 error"]
+    ref, t = runs[0].reference[:, 0], runs[0].t
+    (band,) = pos.collections  # one band: the runs share their reference
+    assert band.get_label() == "tolerance ±0.5 rad"
+    x, y = band.get_paths()[0].vertices.T
+    assert np.allclose(np.abs(y - np.interp(x, t, ref)), 0.5)
+    assert x.min() == t[0] and x.max() == t[-1]
+    (zone,) = [p for p in err.patches if p.get_label() == "tolerance ±0.5 rad"]
+    assert sorted(set(np.round(err.transData.inverted().transform(zone.get_verts())[:, 1], 9))) == [-0.5, 0.5]
+    settled = {row["label"]: row["joints"][0]["settling_time_s"] for row in rows}
+    assert settled["pid (fig11_pid)"] is None and settled["pid_mrac (fig11_pid_mrac)"] is not None
+    for signals in runs:
+        for ax, curve in ((pos, signals.actual[:, 0]), (err, signals.error[:, 0])):
+            marks = [ln for ln in ax.get_lines() if ln.get_gid() == f"settled:{signals.label}"]
+            if settled[signals.label] is None:
+                assert marks == []
+                continue
+            (mark,) = marks
+            k = int(np.flatnonzero(signals.t == settled[signals.label])[0])
+            assert (mark.get_xdata()[0], mark.get_ydata()[0]) == (signals.t[k], curve[k])
+            assert mark.get_marker() == "o" and mark.get_color() == _line(ax, signals.label).get_color()
+            assert np.all(np.abs(signals.error[k:, 0]) <= 0.5) and abs(signals.error[k - 1, 0]) > 0.5
+    assert _legend(pos)[-1] == _legend(err)[-1] == "settling time"
+
+
+def test_compare_draws_task_paths_to_equal_scale(logs):
+    runs, _ = _compare_runs([logs["task"], logs["task"]])
+    assert [r.label for r in runs] == ["operational_space (task)", "operational_space (task) #2"]
+    fig = compare_figure(runs)
+    path = _by_title(fig)["path in the plane"]
+    assert _legend(path) == ["reference", *(r.label for r in runs)]
+    assert np.array_equal(_line(path, runs[1].label).get_xdata(), runs[1].actual[:, 0])
+    _assert_equal_scale(fig, path)
+
+
+def test_runs_are_labelled_by_their_config(logs, tmp_path):
+    """hil run names a log after its config and start time; compare labels it by the config,
+    and by the whole file name only where two logs share a config."""
+    copies = {}
+    for name in ("fig11_pid-20261216-084214", "fig11_pid_mrac-20261216-084216", "fig11_pid_mrac-20261216-090000-1",
+                 "fig11_mrac"):
+        copies[name] = tmp_path / f"{name}.mcap"
+        shutil.copyfile(logs[name.split("-")[0]], copies[name])
+    logs_ = [read_log(p) for p in copies.values()]
+    assert run_labels(logs_) == ["pid (fig11_pid)", "pid_mrac (fig11_pid_mrac-20261216-084216)",
+                                 "pid_mrac (fig11_pid_mrac-20261216-090000-1)", "mrac (fig11_mrac)"]
+    assert run_labels([logs_[0], logs_[0]]) == ["pid (fig11_pid-20261216-084214)", "pid (fig11_pid-20261216-084214) #2"]
 
 
 def test_compare_plot_cli(logs, tmp_path):
@@ -249,6 +417,31 @@ def test_compare_plot_cli(logs, tmp_path):
     assert "pid (fig11_pid)" in r.stdout and "pid_mrac (fig11_pid_mrac)" in r.stdout
     w, h = _png_size(out)
     assert 700 <= w <= 3000 and 500 <= h <= 3000
+    # --tol reaches the figure: an SVG keeps the settling circles' ids
+    r = _hil("compare", *(str(logs[n]) for n in FIG11), "--tol", "0.5", "--plot", str(tmp_path / "f.svg"),
+             cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    svg = (tmp_path / "f.svg").read_text()
+    assert 'id="settled:pid_mrac (fig11_pid_mrac)"' in svg and "settled:pid (fig11_pid)" not in svg
+
+
+def test_the_documented_compare_example_works_as_written(logs, tmp_path, monkeypatch):
+    """README.md's and docs/cli.md's `hil compare runs/fig11_*.mcap ...`, run by the shell in a
+    folder holding one log of each Figure-11 config, named as hil run names them."""
+    examples = {" ".join(m.split()) for page in (ROOT / "README.md", ROOT / "docs" / "cli.md")
+                for m in re.findall(r"`(hil compare runs/fig11_[^`]*)`", page.read_text())}
+    assert examples == {"hil compare runs/fig11_*.mcap --plot fig11.png"}
+    monkeypatch.chdir(tmp_path)  # claim_log_path names a log runs/<config>-<start time>.mcap
+    for name in FIG11:
+        shutil.copyfile(logs[name], claim_log_path(load_config(CONFIGS / "paper" / f"{name}.toml")))
+    assert all(re.fullmatch(r"fig11_\w+-\d{8}-\d{6}\.mcap", p.name) for p in (tmp_path / "runs").iterdir())
+    (example,) = examples
+    command = example.replace("hil ", f"{shlex.quote(sys.executable)} -m hil.cli ", 1)
+    r = subprocess.run(["bash", "-c", command], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    labels = [line.split("  ")[0] for line in r.stdout.splitlines()[1:]]
+    assert labels == ["mrac (fig11_mrac)", "pid (fig11_pid)", "pid_mrac (fig11_pid_mrac)"]  # the shell's order
+    assert _png_size(tmp_path / "fig11.png")[0] >= 800
 
 
 # -- bad input ----------------------------------------------------------------

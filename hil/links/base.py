@@ -14,6 +14,8 @@ class BusConfig:
     bitrate: int  # its speed: bit/s on CAN, baud on a serial line
     key: str  # where it is configured ("bus" or "buses[i]"), for error messages
     link: LinkKind = field(repr=False, compare=False)  # its kind, which its interface chose
+    #: what else its table gives, for the link to open it with (a CAN bus: python-can's constructor options)
+    options: dict = field(default_factory=dict)
 
     @property
     def kind(self) -> str:

@@ -9,14 +9,34 @@ from firmware_bridge.bus_budget import MAX_LOAD, BusLoad, bus_load, frame_bits
 from firmware_bridge.joint_bus import JointBus
 from firmware_bridge.protocols import PROTOCOLS, MotorDriver
 from firmware_bridge.protocols.force_sensor import ForceSensor
-from firmware_bridge.transport import open_can_bus
+from firmware_bridge.transport import constructor_options, open_can_bus
 from hil.links.base import BusConfig, LinkKind
 from hil.plugins import registered
 
+#: a bus table's own keys; any other is an option of its python-can interface's class
+BUS_KEYS = ("name", "interface", "channel", "bitrate")
+_NO_ECHO = ("set by the runtime: a bus's own frames are not echoed back (as on a real adapter by default), "
+            "or the loop and the simulated plant would read their own")
+_POLL = ("set by the runtime to 0: the loop polls the adapter without waiting (python-can's default would "
+         "block every empty poll for 1 ms)")
+#: python-can options a run may not set, by interface ("*": every one), and why
+REFUSED = {
+    "*": {"timing": "refused: python-can takes a can.BitTiming object there, which a config cannot give: set bitrate, "
+                    "or the interface's own bit-timing options"},
+    "inproc": {"receive_own_messages": _NO_ECHO},
+    "virtual": {"receive_own_messages": _NO_ECHO,
+                "rx_queue_size": "refused: python-can's virtual blocks a sender on a full queue (its docs say it drops "
+                                 "the oldest frame), and the simulated plant sends a tick's replies before the "
+                                 "loop reads them: the run would hang"},
+    "slcan": {"timeout": _POLL},
+    "slcan_buffered": {"timeout": _POLL},
+}
+
 
 class CanLink(LinkKind):
-    """``interface``: any python-can interface; ``channel``; ``bitrate`` [bit/s]. Each joint
-    names its ``protocol`` and ``can_id``; the protocol's codec owns the ID rules."""
+    """``interface``: any python-can interface; ``channel``; ``bitrate`` [bit/s]; any other key
+    is an option of the interface's python-can class (``fd``, ``can_filters``, ...), checked
+    against it. Each joint names its ``protocol`` and ``can_id``; the protocol's codec owns the ID rules."""
 
     name = "can"
     default_bus_name = "can0"
@@ -26,7 +46,8 @@ class CanLink(LinkKind):
 
     def parse_bus(self, t, name: str, interface: str, key: str) -> BusConfig:
         return BusConfig(name, interface, t.string_or_integer("channel", "hil0"),
-                         t.integer("bitrate", 1_000_000, min=10_000, max=8_000_000), key, self)
+                         t.integer("bitrate", 1_000_000, min=10_000, max=8_000_000), key, self,
+                         _options(t, interface))
 
     def parse_joint(self, t, bus: BusConfig, index_on_bus: int) -> tuple[str, type, int]:
         protocol = registered(t, "protocol", PROTOCOLS, "hil.protocols", MotorDriver, "mit")
@@ -51,6 +72,9 @@ class CanLink(LinkKind):
             where = ("in its own process sits behind an 'slcan' adapter" if plant_process
                      else "runs on the 'inproc' or 'virtual' interface (or 'socketcan' on a vcan)")
             raise root.error(f"{bus.key}.interface", f"a simulated plant {where}, got {bus.interface!r}")
+        if bus.options.get("local_loopback") is False:
+            raise root.error(f"{bus.key}.local_loopback", "a simulated plant on this machine reads the host's "
+                                                          "frames through the kernel's local loopback: it must be on")
 
     def load(self, bus: BusConfig, rate_hz: float, joints: list, sensors: list) -> float:
         return _bus_load(bus, rate_hz, joints, sensors).load
@@ -66,10 +90,49 @@ class CanLink(LinkKind):
 
     def open(self, bus: BusConfig, channel, joints: list, sensors: list, interface: str | None = None,
              plant_process: bool = False) -> JointBus:
-        # A plant process's SLCAN adapters are ptys: no adapter to wait for after opening.
-        wire = open_can_bus(interface or bus.interface, channel, bus.bitrate,
-                            **({"sleep_after_open": 0} if plant_process else {}))
+        options = dict(bus.options)
+        if plant_process:  # its SLCAN adapters are ptys: no adapter to wait for after opening
+            options["sleep_after_open"] = 0
+        wire = open_can_bus(interface or bus.interface, channel, bus.bitrate, **options)
         return JointBus(wire, [j.driver() for j in joints], [s.device() for s in sensors], bus.name, owns_bus=True)
+
+
+def _options(t, interface: str) -> dict:
+    """The bus table's keys beyond :data:`BUS_KEYS`: options for the class of python-can's
+    ``interface``, checked against what it takes (unchecked where python-can cannot load it
+    here: opening it fails anyway)."""
+    keys = [k for k in t.data if k not in BUS_KEYS]
+    if not keys:
+        return {}  # no need to load the interface's module
+    accepted = constructor_options(interface)
+    refused = {**REFUSED["*"], **REFUSED.get(interface, {})}
+    options = {}
+    for key in keys:
+        if accepted is not None and key not in accepted:
+            listed = ", ".join(sorted(accepted - set(refused) - set(BUS_KEYS))) or "none"
+            raise t.error(key, f"not an option of python-can's {interface!r} interface (accepted: {listed})")
+        if key in refused:
+            raise t.error(key, refused[key])
+        options[key] = _option(t, key)
+    return options
+
+
+def _option(t, key: str):
+    """A python-can option's value as the config gives it; ``can_filters`` as python-can's
+    list of ``{can_id, can_mask, extended}`` tables."""
+    if key == "can_filters":
+        filters = []
+        for f in t.tables(key):
+            filters.append({"can_id": f.integer("can_id", min=0, max=0x1FFFFFFF),
+                            "can_mask": f.integer("can_mask", min=0, max=0x1FFFFFFF)})
+            if "extended" in f.data:  # absent: standard and extended frames alike
+                filters[-1]["extended"] = f.boolean("extended")
+            f.done()
+        return filters
+    read = {bool: t.boolean, int: t.integer, float: t.number, str: t.string}.get(type(t.data[key]))
+    if read is None:
+        raise t.error(key, "expected a boolean, a number or a string (or can_filters' array of tables)")
+    return read(key)
 
 
 def _bus_load(bus: BusConfig, rate_hz: float, joints: list, sensors: list) -> BusLoad:

@@ -11,11 +11,16 @@
 // evaluated as they are. Prints one JSON line per log:
 // {path, channels: [{topic, schema, error, messages, fields, missing}]}, where
 // `fields` are the parsed schema's top-level field names and `missing` the fields
-// of a message the parsed schema does not declare (Studio's panels cannot plot them).
+// of a message the parsed schema does not declare (Studio's panels cannot plot them),
+// `first` and `last` the first and last message as Studio deserializes them, and
+// `all` every message of a channel that has at most 50 (the events).
 import fs from "node:fs";
 import path from "node:path";
+import { createRequire } from "node:module";
 import { McapStreamReader } from "@mcap/core";
 import { loadDecompressHandlers } from "@mcap/support";
+
+const require = createRequire(import.meta.url);
 
 function studioParser(dir) {
   const assets = path.join(dir, "assets");
@@ -30,10 +35,16 @@ function studioParser(dir) {
     return text.slice(a + from.length, b);
   };
   const source = between(marker, "// EXTERNAL MODULE: ../../node_modules/protobufjs/index.js") +
+    between("CONCATENATED MODULE: ../mcap-support/src/protobufDefinitionsToDatatypes.ts",
+            "// EXTERNAL MODULE: ../../node_modules/protobufjs/ext/descriptor/index.js") +
     between("CONCATENATED MODULE: ../mcap-support/src/parseChannel.ts", ";// CONCATENATED MODULE: ../mcap-support/src/decompressHandlers.ts");
-  // base64: only for contentEncoding "base64" strings, which hil does not write
+  // base64: only for contentEncoding "base64" strings, which hil does not write. The
+  // protobuf path takes protobufjs and its descriptor extension, as the bundle does.
   const base64 = { length: () => { throw new Error("base64 content"); }, decode: () => 0 };
-  return new Function("base64", `${source}\nreturn { parseChannel, parseJsonSchema };`)(base64);
+  const protobufjs = require("protobufjs");
+  const descriptor = require("protobufjs/ext/descriptor");
+  return new Function("base64", "protobufjs_default", "descriptor",
+    `${source}\nreturn { parseChannel, parseJsonSchema };`)(base64, () => protobufjs, descriptor);
 }
 
 const [dir, ...logs] = process.argv.slice(2);
@@ -61,7 +72,8 @@ for (const log of logs) {
     if (rec.type === "Schema") schemas.set(rec.id, rec);
     else if (rec.type === "Channel" && !channels.has(rec.id)) {  // (the summary repeats them)
       const schema = schemas.get(rec.schemaId);
-      const entry = { topic: rec.topic, schema: schema?.name ?? null, error: null, messages: 0, fields: [], missing: new Set() };
+      const entry = { topic: rec.topic, schema: schema?.name ?? null, error: null, messages: 0, fields: [], missing: new Set(),
+                      first: null, last: null, all: [] };
       try {
         entry.parsed = parseChannel({ messageEncoding: rec.messageEncoding, schema });
         const root = entry.parsed.datatypes.get(schema?.name);
@@ -76,12 +88,18 @@ for (const log of logs) {
       try {
         const value = entry.parsed.deserialize(rec.data);
         undeclared(value, entry.schema, entry.parsed.datatypes, "", entry.missing);
+        entry.first ??= value;
+        entry.last = value;
+        if (entry.all.length <= 50) entry.all.push(value);
         entry.messages += 1;
       } catch (e) {
         entry.error ??= `message ${entry.messages}: ${e.message ?? e}`;
       }
     }
   }
-  const out = [...channels.values()].map(({ parsed, missing, ...c }) => ({ ...c, missing: [...missing].slice(0, 20) }));
-  console.log(JSON.stringify({ path: log, channels: out }));
+  const out = [...channels.values()].map(({ parsed, missing, all, ...c }) =>
+    ({ ...c, missing: [...missing].slice(0, 20), all: all.length > 50 ? null : all }));
+  // protobuf 64-bit integers decode as Long objects or BigInt: numbers here
+  const plain = (_k, v) => (typeof v === "bigint" ? Number(v) : v?.low !== undefined && v?.high !== undefined ? Number(BigInt(v.high >>> 0) << 32n | BigInt(v.low >>> 0)) : v);
+  console.log(JSON.stringify({ path: log, channels: out }, plain));
 }
