@@ -397,7 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--force", action="store_true", help="overwrite an existing log at --out / log.path")
     r.add_argument("--live", nargs="?", const=8765, type=_port, metavar="PORT",
                    help="also stream to the Foxglove app over WebSocket on 127.0.0.1 (default port 8765; "
-                        "needs foxglove-sdk: pip install '.[live]')")
+                        "needs foxglove-websocket: pip install '.[live]')")
     r.set_defaults(func=cmd_run)
     c = sub.add_parser("scan", help="ask every configured driver for its state (torque stays off)")
     _config_args(c, timeout=True)

@@ -370,12 +370,14 @@ def test_a_port_in_use_is_a_one_line_error():
     assert f"127.0.0.1:{port}" in msg and "in use" in msg
 
 
-def test_missing_sdk_is_a_one_line_error_naming_the_extra(monkeypatch):
-    monkeypatch.setitem(sys.modules, "foxglove", None)  # `import foxglove` now raises ImportError
+@pytest.mark.parametrize("module, package", [("foxglove", "foxglove-sdk"),
+                                             ("foxglove_websocket.server", "foxglove-websocket")])
+def test_a_missing_package_is_a_one_line_error_naming_the_extra(monkeypatch, module, package):
+    monkeypatch.setitem(sys.modules, module, None)  # `import <module>` now raises ImportError
     with pytest.raises(LiveViewError) as e:
         LiveView(JOINTS, INTERNALS, "joint", port=0)
     msg = str(e.value)
-    assert "\n" not in msg and "foxglove-sdk" in msg and "pip install '.[live]'" in msg
+    assert "\n" not in msg and package in msg and "pip install '.[live]'" in msg
 
 
 QUIET_SCRIPT = """
