@@ -14,6 +14,7 @@ type can restart-ms 100``); check the wiring and termination before running agai
 """
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 
 import can
@@ -26,6 +27,14 @@ MAX_FAILED_TICKS = 3
 #: the frame is a failed send, never a hung loop. Not 0: pyserial's non-blocking write would cut an
 #: SLCAN line short; not under a few ms: pyserial fails a write that was merely preempted that long.
 SEND_TIMEOUT_S = 0.005
+
+
+def frame_record(msg: can.Message, is_rx: bool, timestamp_s: float) -> tuple:
+    """A copy of a frame as the log records it: (is_rx, timestamp [s, the interface's for
+    a received frame, the host's clock for a sent one], arbitration ID, is_extended_id,
+    is_remote_frame, is_error_frame, is_fd, data). A copy: codecs may reuse their frames."""
+    return (is_rx, timestamp_s, msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame,
+            msg.is_fd, bytes(msg.data))
 
 
 class JointBus(JointLink):
@@ -50,13 +59,15 @@ class JointBus(JointLink):
         self._failed_ticks = 0
         self._events: list[tuple[str, str]] = []
         self._frames: list = [None] * self.n_joints  # command()'s, refilled every tick
+        #: when frames are logged: every frame sent and received, as :func:`frame_record` tuples
+        self.recorder: list | None = None
 
     def _send(self, msgs: Sequence[can.Message]) -> bool:
         """Send every frame; False (and an event) if any was refused or found no room in time."""
         ok = True
         for msg in msgs:
             try:
-                self.bus.send(msg, SEND_TIMEOUT_S)
+                self._put(msg)
             except can.CanError as e:
                 self.send_errors += 1
                 ok = False
@@ -125,12 +136,21 @@ class JointBus(JointLink):
         n = self.n_joints
         return (latest, []) if n == len(latest) else (latest[:n], latest[n:])
 
+    def _put(self, msg: can.Message) -> None:
+        """One frame out, waiting at most SEND_TIMEOUT_S for room (raises can.CanError)."""
+        self.bus.send(msg, SEND_TIMEOUT_S)
+        if self.recorder is not None:
+            self.recorder.append(frame_record(msg, False, time.time()))
+
     def _recv(self) -> can.Message | None:
         try:
-            return self.bus.recv(0.0)
+            msg = self.bus.recv(0.0)
         except can.CanError as e:  # the interface itself failed: an unplugged adapter, a dead port
             raise BusFault(f"bus {self.name}: {str(e).strip() or type(e).__name__} "
                            f"(adapter unplugged or interface down)") from None
+        if msg is not None and self.recorder is not None:
+            self.recorder.append(frame_record(msg, True, msg.timestamp))
+        return msg
 
     def fault(self, joint: int, fb) -> str | None:
         return self.drivers[joint].fault(fb)
@@ -144,7 +164,7 @@ class JointBus(JointLink):
                 continue
             for msg in frames:
                 try:
-                    self.bus.send(msg)
+                    self._put(msg)
                 except can.CanError:
                     self.send_errors += 1
         return cannot
@@ -154,7 +174,7 @@ class JointBus(JointLink):
         for d in self.drivers:
             for msg in (*d.zero_torque(), *d.disable()):
                 try:
-                    self.bus.send(msg)
+                    self._put(msg)
                 except Exception as e:  # keep stopping the others
                     errors.append(e)
         return errors
@@ -166,6 +186,11 @@ class JointBus(JointLink):
     def counters(self) -> dict[str, int]:
         return {"unexpected_frames": self.unexpected_frames, "error_frames": self.error_frames,
                 "send_errors": self.send_errors}
+
+    def record_frames(self) -> list:
+        if self.recorder is None:
+            self.recorder = []
+        return self.recorder
 
     def close(self) -> None:
         if self.owns_bus:

@@ -80,5 +80,11 @@ class JointLink(ABC):
         """Counts worth reporting at the end of a run (unexpected frames, send errors)."""
         return {"unexpected_frames": self.unexpected_frames}
 
+    def record_frames(self) -> list | None:
+        """From now on, put every CAN frame this link sends and receives into the list
+        returned (:func:`firmware_bridge.joint_bus.frame_record` tuples; the caller empties
+        it). None: the link carries no CAN frames (a serial board)."""
+        return None
+
     def close(self) -> None:
         """Release the port (after :meth:`stop`). May raise the transport's errors."""

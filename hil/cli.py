@@ -247,11 +247,19 @@ def cmd_export(args) -> int:
     import csv
     import os
 
+    from hil import frames as can_frames
     from hil.analysis import event_table, read_log, read_warning, table_metadata, tick_table
 
-    log = read_log(args.log, topics=()) if args.events else read_log(args.log)
-    columns = event_table(log) if args.events else tick_table(log)
-    suffix = f".events.{args.format}" if args.events else f".{args.format}"
+    framed = args.format in can_frames.FORMATS
+    if framed and args.events:
+        raise LogError(f"--events: a table of events, not of CAN frames (--format {args.format})")
+    log = read_log(args.log, topics=()) if args.events or framed else read_log(args.log)
+    if framed:
+        frames = can_frames.messages(Path(args.log), log.config)
+        suffix = can_frames.FORMATS[args.format][1]
+    else:
+        columns = event_table(log) if args.events else tick_table(log)
+        suffix = f".events.{args.format}" if args.events else f".{args.format}"
     out = Path(args.out) if args.out else Path(args.log).with_suffix(suffix)
     if out.exists() and out.samefile(args.log):
         raise LogError(f"--out {out}: is the log itself")
@@ -263,6 +271,9 @@ def cmd_export(args) -> int:
             raise LogError("--format parquet needs pyarrow: pip install 'hil-motor-runtime[tables]'") from None
 
     def write(target) -> None:
+        if framed:
+            can_frames.write(frames, target, args.format)
+            return
         if args.format == "parquet":
             pq.write_table(pa.table(columns, metadata=table_metadata(log)), target)
             return
@@ -275,7 +286,7 @@ def cmd_export(args) -> int:
         if out.is_symlink() or (out.exists() and not out.is_file()):  # a link, device or pipe: not ours to replace
             write(out)  # (a folder fails here)
         else:
-            part = out.with_name(f".{out.name}.{os.getpid()}.part")
+            part = out.with_name(f".{out.name}.{os.getpid()}.part{out.suffix}")  # (python-can's writers go by suffix)
             try:
                 write(part)
                 os.replace(part, out)
@@ -289,7 +300,8 @@ def cmd_export(args) -> int:
     if (warning := read_warning(log)) is not None:
         print(f"hil: {warning}", file=sys.stderr)
     n = len(log.events)
-    written = f"{n} event{'s' * (n != 1)}" if args.events else f"{log.ticks} ticks, {len(columns)} columns"
+    written = f"{len(frames)} CAN frames" if framed else \
+        f"{n} event{'s' * (n != 1)}" if args.events else f"{log.ticks} ticks, {len(columns)} columns"
     print(f"{written} -> {out}")
     return 0
 
@@ -411,8 +423,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_sim)
     e = sub.add_parser("export", help="write a log's ticks as a table, one column per signal")
     e.add_argument("log", help="MCAP log written by hil run")
-    e.add_argument("--format", choices=("csv", "parquet"), default="csv",
-                   help="parquet carries the run's config, joints and rate (needs pyarrow)")
+    e.add_argument("--format", choices=("csv", "parquet", "asc", "blf", "csv-frames"), default="csv",
+                   help="parquet carries the run's config, joints and rate (needs pyarrow); asc, blf and "
+                        "csv-frames write the log's CAN frames ([log] can_frames) with python-can's writers")
     e.add_argument("--events", action="store_true", help="write the log's events (t_s, kind, message) instead")
     e.add_argument("--out", help="output file (default: the log's name with the format's suffix, "
                                  "with --events NAME.events.csv or .parquet)")

@@ -420,6 +420,9 @@ class LiveTee:
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self.log.metadata(name, data)
 
+    def frames(self, t_s: float, bus: str, records) -> None:
+        self.log.frames(t_s, bus, records)  # the file's only: the view streams /tick and /events
+
     @property
     def dropped_ticks(self) -> int:
         return self.log.dropped_ticks

@@ -96,6 +96,11 @@ def tick_schema(internals: dict, internal_names: tuple[str, ...], reference_spac
     return "hil.Tick", orjson.dumps(_object(props, "hil.Tick"))
 
 
+#: a CAN frame sent or received, on /can/<bus> (``[log] can_frames``): as python-can's Message has it
+CAN_FRAME_SCHEMA = ("hil.CanFrame", orjson.dumps(_object({
+    "t_s": _NUM, "timestamp_s": _NUM, "direction": {"type": "string"}, "id": _NUM, "extended": {"type": "boolean"},
+    "remote": {"type": "boolean"}, "error": {"type": "boolean"}, "fd": {"type": "boolean"}, "dlc": _NUM, "data": _NUMS},
+    "hil.CanFrame")))
 EVENTS_SCHEMA = ("hil.Event", orjson.dumps(_object({"t_s": _NUM, "kind": {"type": "string"},
                                                     "message": {"type": "string"}}, "hil.Event")))
 
@@ -158,7 +163,7 @@ class McapLog:
 
     def __init__(self, path: Path, config: dict, joint_names: list[str], controller_internals: tuple[str, ...],
                  flush_interval_s: float = 0.5, reference_space: str = "joint", start_ns: int | None = None,
-                 on_write_error: str = "stop", warn=None, scene=None):
+                 on_write_error: str = "stop", warn=None, scene=None, frame_sources=()):
         self.path = Path(path)
         self.on_write_error, self.warn = on_write_error, warn
         self.write_error: str | None = None
@@ -178,6 +183,10 @@ class McapLog:
         self._channel_metadata = {"joints": ",".join(joint_names)}
         self._ch = {"/events": self._channel("/events", *EVENTS_SCHEMA)}
         self._foxglove_channels(scene)
+        self._frame_sources = list(frame_sources)  # (bus name, a JointBus recorder), drained every tick
+        for bus in dict.fromkeys(bus for bus, _ in self._frame_sources):
+            self._ch[f"/can/{bus}"] = self._channel(f"/can/{bus}", *CAN_FRAME_SCHEMA)
+        self._last_t = 0.0
         self._w.add_metadata("hil.config", {"json": orjson.dumps(config).decode(),
                                             "joints": ",".join(joint_names)})
         self.ticks_written = 0
@@ -212,6 +221,8 @@ class McapLog:
             return
         try:
             self._tick(t_s, k, state, ref, requested, cmd, internals, timing)
+            if self._frame_sources:
+                self._drain_frames(t_s)
         except OSError as e:
             write_failure(self, t_s, f"writing {self.path} failed: {e} (at t = {t_s:.3f} s)")
 
@@ -249,6 +260,27 @@ class McapLog:
         """A metadata record (written before the first tick)."""
         self._w.add_metadata(name, data)
 
+    def frames(self, t_s: float, bus: str, records) -> None:
+        """CAN frames of bus ``bus`` (:func:`firmware_bridge.joint_bus.frame_record` tuples, data
+        as bytes or hex) at tick time ``t_s``, one message each on /can/<bus>."""
+        if self.write_error is not None:
+            return
+        topic = f"/can/{bus}"
+        if topic not in self._ch:  # frames that came through the writer's ring
+            self._ch[topic] = self._channel(topic, *CAN_FRAME_SCHEMA)
+        for is_rx, stamp, can_id, extended, remote, error, fd, data in records:
+            data = bytes.fromhex(data) if isinstance(data, str) else data
+            self._add(topic, t_s, {"t_s": t_s, "timestamp_s": stamp, "direction": "rx" if is_rx else "tx",
+                                   "id": can_id, "extended": extended, "remote": remote, "error": error, "fd": fd,
+                                   "dlc": len(data), "data": list(data)})
+
+    def _drain_frames(self, t_s: float) -> None:
+        self._last_t = t_s
+        for bus, recorder in self._frame_sources:
+            if recorder:
+                self.frames(t_s, bus, recorder)
+                recorder.clear()
+
     def _t_ns(self, t_s: float) -> int:
         return self.start_ns + int(round(t_s * 1e9))
 
@@ -280,6 +312,8 @@ class McapLog:
         t = self.events[-1][0] if self.events else 0.0
         try:
             if self.write_error is None:
+                if self._frame_sources:
+                    self._drain_frames(self._last_t)  # the stop's frames, sent after the last tick
                 self._write_block(t)
                 self._w.finish()
         except OSError as e:

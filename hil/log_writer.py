@@ -7,7 +7,7 @@ of its scalars. A forked writer process decodes the slots and writes them
 through the same :class:`hil.log.McapLog` an in-process run uses, in the order
 they were logged, so the file holds the same bytes (test_log_writer checks it).
 
-Records are ticks, events and metadata; a record longer than a slot spans
+Records are ticks, events, metadata and the CAN frames of a tick (``[log] can_frames``); a record longer than a slot spans
 consecutive slots. Two semaphores carry the hand-over (free slots, filled
 records); they are also the memory barriers between the processes.
 
@@ -49,7 +49,7 @@ from hil.log import LogWriterError, McapLog, write_failure
 
 SLOT_BYTES = 1024
 _HEAD = struct.Struct("<II")  # record kind, record length [bytes] (first slot of a record only)
-_TICK, _EVENT, _METADATA, _LAYOUT, _CLOSE = 1, 2, 3, 4, 5
+_TICK, _EVENT, _METADATA, _LAYOUT, _CLOSE, _FRAMES = 1, 2, 3, 4, 5, 6
 _STATE = ("q", "qd", "tau_meas", "age_ticks", "force_n")
 _REF = ("q_d", "qd_d", "qdd_d")
 _CMD = ("tau_nm", "clamped")
@@ -135,7 +135,7 @@ class RingLog:
     def __init__(self, path: Path, config: dict, joint_names: list[str], controller_internals: tuple[str, ...],
                  flush_interval_s: float = 0.5, blocking: bool = False, ring_slots: int = 16384,
                  reference_space: str = "joint", live: dict | None = None, start_ns: int | None = None,
-                 on_write_error: str = "stop", warn=None, scene=None):
+                 on_write_error: str = "stop", warn=None, scene=None, frame_sources=()):
         self.path = Path(path)
         self.on_write_error, self.warn = on_write_error, warn
         self.write_error: str | None = None
@@ -148,7 +148,9 @@ class RingLog:
         ctx = mp.get_context("fork")
         self._free, self._filled = ctx.Semaphore(ring_slots), ctx.Semaphore(0)
         self._head = 0  # next slot to write
-        self._pending: list[bytes] = []  # events waiting for room in the ring (realtime)
+        self._pending: list[tuple[int, bytes]] = []  # events and frames waiting for room in the ring (realtime)
+        self._frame_sources = list(frame_sources)  # (bus name, a JointBus recorder): drained every tick
+        self._last_t = 0.0
         self._overflowing = False
         self._layout: TickLayout | None = None
         self._views_of: dict[int, list[np.ndarray]] = {}
@@ -189,8 +191,20 @@ class RingLog:
                 return
             try:
                 self._tick(t_s, k, state, ref, requested, cmd, internals, timing)
+                if self._frame_sources:
+                    self._frames(t_s)
             except LogWriterError as e:
                 write_failure(self, t_s, str(e))
+
+    def _frames(self, t_s: float) -> None:
+        """The frames the buses sent and received since the last tick; like events, never dropped."""
+        self._last_t = t_s
+        for bus, recorder in self._frame_sources:
+            if recorder:
+                data = orjson.dumps([t_s, bus, [(*r[:7], r[7].hex()) for r in recorder]])
+                recorder.clear()
+                if self._pending or not self._put(_FRAMES, data, wait=self.blocking):
+                    self._pending.append((_FRAMES, data))
 
     def _tick(self, t_s, k, state, ref, requested, cmd, internals, timing) -> None:
         if self._poll.poll(0):
@@ -239,7 +253,7 @@ class RingLog:
             return  # kept in :attr:`events`; the writer is gone (the run is stopping on it)
         data = orjson.dumps([t_s, kind, message])
         if self._pending or not self._put(_EVENT, data, wait=self.blocking):
-            self._pending.append(data)
+            self._pending.append((_EVENT, data))
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         """A metadata record (before the first tick)."""
@@ -262,6 +276,8 @@ class RingLog:
         self._closed = True
         try:
             if self._dead is None:
+                if self._frame_sources:
+                    self._frames(self._last_t)  # the stop's frames, sent after the last tick
                 self._flush_pending(wait=True)
                 if self.dropped_ticks:
                     t = self.events[-1][0] if self.events else 0.0
@@ -351,7 +367,7 @@ class RingLog:
 
     def _flush_pending(self, wait: bool = False) -> bool:
         while self._pending:
-            if not self._put(_EVENT, self._pending[0], wait=wait):
+            if not self._put(*self._pending[0], wait=wait):
                 return False
             self._pending.pop(0)
         return True
@@ -454,6 +470,8 @@ class _RingReader:
             sink.event(*orjson.loads(data))
         elif kind == _METADATA:
             sink.metadata(*orjson.loads(data))
+        elif kind == _FRAMES:
+            sink.frames(*orjson.loads(data))
         elif kind == _LAYOUT:
             self.layout = TickLayout.from_json(data)
             self._scalar = self.layout.scalar_struct()

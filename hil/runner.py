@@ -166,7 +166,7 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         controller = cfg.build_controller()
         for f in cfg.faults:  # a host fault (slow_controller) acts on the controller
             controller = f.host_controller(controller, period)
-        log = _open_log(stack, cfg, log_path, controller, lockstep, live_port)
+        log = _open_log(stack, cfg, log_path, controller, lockstep, live_port, links)
         inbox = collections.deque()  # world events (a grasp) for the controller
 
         def world_event(t: float, kind: str, message: str) -> None:
@@ -335,13 +335,15 @@ def _open_wire(cfg: Config, stack: contextlib.ExitStack):
 
 
 def _open_log(stack: contextlib.ExitStack, cfg: Config, path: Path, controller, lockstep: bool,
-              live_port: int | None):
+              live_port: int | None, links=()):
     """The run's log, closed when the run unwinds (after the stop actions are logged).
     ``[log] writer = "process"``: a writer process, which also serves the live view;
     "inline": the loop's thread writes (the live view in a thread of its own)."""
     args = (path, cfg.resolved, cfg.joint_names, controller.internals, cfg.log.flush_interval_s)
     scene = ArmScene.of(cfg.model, cfg.trajectory.space, cfg.log.scene_rate_hz) if cfg.log.scene_rate_hz > 0 else None
-    on_error = {"on_write_error": cfg.log.on_write_error, "warn": _warn, "scene": scene}
+    frames = [(link.name, rec) for link in links if (rec := link.record_frames()) is not None] \
+        if cfg.log.can_frames else []
+    on_error = {"on_write_error": cfg.log.on_write_error, "warn": _warn, "scene": scene, "frame_sources": frames}
     if cfg.log.writer == "process":
         log = RingLog(*args, blocking=lockstep, reference_space=cfg.trajectory.space,
                       live=None if live_port is None else {"port": live_port}, **on_error)
