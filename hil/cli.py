@@ -238,6 +238,35 @@ def cmd_layout(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    """Every point of a sweep, on the chosen engine; the table in --out. Failed points
+    are rows (exit 0); a bad sweep is one line (exit 2), before anything runs."""
+    from hil.sweep import Progress, load_sweep, run_campaign
+    from hil.sweep_engines import engine_for
+
+    sweep = load_sweep(args.sweep, args.max_points)
+    engine = engine_for(args.engine, args.jobs, args.address, args.logs)
+    out = Path(args.out)
+    print(f"{len(sweep.plan)} points of {sweep.base.name} ({sweep.mode}) on the {args.engine} engine -> {out}",
+          file=sys.stderr, flush=True)
+    try:
+        rows = run_campaign(sweep, out, engine, args.resume, Progress(len(sweep.plan), sys.stderr))
+    except KeyboardInterrupt:
+        engine.close()
+        print(f"hil: sweep interrupted; the points that finished are in {out / 'results.csv'} "
+              f"(--resume goes on)", file=sys.stderr)
+        return 130
+    finally:
+        engine.close()
+    failed = sum(r["stop_reason"] != "completed" or r["error"] is not None for r in rows)
+    print(f"{len(rows)} points ({failed} failed or stopped) -> {out / 'results.csv'}")
+    if args.plot:
+        from hil.plots import plot_sweep
+
+        print(f"plot -> {plot_sweep(rows, sweep, args.metric, args.plot)}")
+    return 0
+
+
 def cmd_export(args) -> int:
     """One row per tick, one column per signal (with --events: one row per event), as CSV
     or Parquet; Parquet carries the run's config, joints and rate as schema metadata. The
@@ -435,6 +464,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--reference", action="store_true",
                    help="print every key a config takes (type, default, range, unit), from the validators")
     g.set_defaults(func=cmd_config)
+    w = sub.add_parser("sweep", help="run a sweep or Monte-Carlo campaign of lockstep runs; one table")
+    w.add_argument("sweep", help="the sweep file (.toml): base config, [set], [[axes]], mode")
+    w.add_argument("--out", required=True, help="the campaign's folder: results.csv, results.parquet, logs/")
+    w.add_argument("--jobs", type=int, help="worker processes of the local engine (default: every core)")
+    w.add_argument("--engine", choices=("local", "dask"), default="local")
+    w.add_argument("--address", help="the Dask scheduler (default: DASK_SCHEDULER_ADDRESS)")
+    w.add_argument("--logs", choices=("shared", "return"), default="shared",
+                   help="dask: workers write logs into --out (a shared path), or send them back")
+    w.add_argument("--resume", action="store_true", help="skip the points --out already holds")
+    w.add_argument("--max-points", type=int, default=10_000, help="refuse a sweep with more points")
+    w.add_argument("--plot", metavar="FILE.png", help="draw --metric against the axes (one: a line, two: a heat map)")
+    w.add_argument("--metric", default="worst.max_error_rad", help="the metric --plot draws")
+    w.set_defaults(func=cmd_sweep)
     y = sub.add_parser("layout", help="write a Foxglove layout made for a run: every joint, the law's internals, the 3D arm")
     y.add_argument("source", metavar="LOG|CONFIG", help="an MCAP log (its channels) or a config (.toml)")
     y.add_argument("--out", required=True, help="the layout file to write (JSON)")

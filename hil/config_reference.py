@@ -48,7 +48,8 @@ VARIANTS = (
 
 def shipped_configs() -> list[tuple[Path, list[str]]]:
     """(config, overrides): every shipped config as it is, then :data:`VARIANTS`."""
-    found = sorted((ROOT / "configs").rglob("*.toml")) + sorted((ROOT / "examples").rglob("*.toml"))
+    found = sorted(p for p in (ROOT / "configs").rglob("*.toml") if "sweeps" not in p.parts) + \
+        sorted((ROOT / "examples").rglob("*.toml"))
     return [(path, []) for path in found] + [(ROOT / path, list(over)) for path, over in VARIANTS]
 
 

@@ -622,3 +622,69 @@ def plot_compare(runs: list[Run], out: str | Path) -> list[Path]:
     if len(spaces) > 1:
         raise PlotError(f"cannot plot runs in different reference spaces together ({', '.join(sorted(spaces))})")
     return _write(out, lambda only: compare_figure(runs, only), [g[0] for g in compare_groups(runs)], "compare")
+
+
+def _axis_labels(values: list) -> tuple[list, bool]:
+    """An axis's distinct values in order, and whether they are plain numbers (else they
+    are drawn as categories: a per-joint list, a string)."""
+    seen = list(dict.fromkeys(orjson.dumps(v) for v in values))
+    distinct = [orjson.loads(v) for v in seen]
+    return distinct, all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in distinct)
+
+
+def sweep_figure(rows: list[dict], axes: list[str], metric: str):
+    """``metric`` against the sweep's one axis (a line), or a heat map against its first
+    two; a failed or stopped point is a red x. Further axes: the worst (largest) value
+    over them."""
+    Figure, _ = _matplotlib()
+    if not any(metric in r for r in rows):
+        names = sorted({k for r in rows for k in r if isinstance(r.get(k), (int, float))})
+        raise PlotError(f"--metric {metric}: not a metric of this sweep (e.g. {', '.join(names[:6])}, ...)")
+    failed = [r["stop_reason"] != "completed" or r["error"] is not None for r in rows]
+    key = [orjson.dumps([r.get(a) for a in axes[:2]]) for r in rows]
+    cells: dict[bytes, tuple[float, bool]] = {}
+    for k, r, bad in zip(key, rows, failed):  # the worst over the other axes
+        v = r.get(metric)
+        v = float("nan") if v is None else float(v)
+        old = cells.get(k)
+        cells[k] = (v if old is None or not v <= old[0] else old[0], bad or (old is not None and old[1]))
+    x_values, x_numeric = _axis_labels([r.get(axes[0]) for r in rows])
+    fig = Figure(figsize=(8.0, 5.0), layout="constrained")
+    ax = fig.add_subplot()
+    xs = x_values if x_numeric else list(range(len(x_values)))
+    title = f"{metric} over the sweep" + (f" (worst over {', '.join(axes[2:])})" if len(axes) > 2 else "")
+    if len(axes) == 1:
+        ys = [cells[orjson.dumps([x])] for x in x_values]
+        ax.plot(xs, [y for y, _ in ys], "o-", color="#1f77b4", label=metric)
+        bad = [(x, y) for x, (y, b) in zip(xs, ys) if b]
+        if bad:
+            ax.plot(*zip(*bad), "x", color="#d62728", markersize=12, mew=2, label="failed or stopped")
+        ax.set_xlabel(axes[0])
+        ax.set_ylabel(metric)
+    else:
+        y_values, y_numeric = _axis_labels([r.get(axes[1]) for r in rows])
+        grid = np.full((len(y_values), len(x_values)), np.nan)
+        for i, y in enumerate(y_values):
+            for j, x in enumerate(x_values):
+                if (cell := cells.get(orjson.dumps([x, y]))) is not None:
+                    grid[i, j] = cell[0]
+                    if cell[1]:
+                        ax.plot(j, i, "x", color="#d62728", markersize=14, mew=2)
+        image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
+        fig.colorbar(image, ax=ax, label=metric)
+        ax.set_xticks(range(len(x_values)), [orjson.dumps(v).decode() for v in x_values], rotation=30)
+        ax.set_yticks(range(len(y_values)), [orjson.dumps(v).decode() for v in y_values])
+        ax.set_xlabel(axes[0])
+        ax.set_ylabel(axes[1])
+    if not x_numeric and len(axes) == 1:
+        ax.set_xticks(xs, [orjson.dumps(v).decode() for v in x_values], rotation=30)
+    ax.set_title(title + ("; red x: failed or stopped" if any(failed) else ""), fontsize=10)
+    return fig
+
+
+def plot_sweep(rows: list[dict], sweep, metric: str, out: str | Path) -> Path:
+    """Write :func:`sweep_figure` of a sweep's ``rows`` to ``out`` (a PNG)."""
+    path, folder = prepare_output(out)
+    if folder:
+        raise PlotError(f"--plot {out}: a sweep's plot is one file, give a .png path")
+    return _save(sweep_figure(rows, [a.key for a in sweep.axes], metric), path)

@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 
-def _value(v) -> str:
+def toml_value(v) -> str:
+    """``v`` as a TOML value (what ``--set key=VALUE`` takes)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
@@ -21,8 +23,14 @@ def _value(v) -> str:
     if isinstance(v, str):
         return json.dumps(v)  # JSON's escapes are TOML basic-string escapes
     if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):  # an inline table
+        return "{" + ", ".join(f"{_key(k)} = {toml_value(x)}" for k, x in v.items()) + "}"
     raise TypeError(f"cannot write {type(v).__name__} as TOML")
+
+
+def _key(k: str) -> str:
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
 
 
 def _is_table_array(v) -> bool:
@@ -35,7 +43,7 @@ def dumps(config: dict) -> str:
     def emit(table: dict, prefix: str) -> None:
         for k, v in table.items():
             if not isinstance(v, dict) and not _is_table_array(v):
-                lines.append(f"{k} = {_value(v)}")
+                lines.append(f"{k} = {toml_value(v)}")
         for k, v in table.items():
             if isinstance(v, dict):
                 lines.extend(["", f"[{prefix}{k}]"])

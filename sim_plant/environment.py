@@ -25,14 +25,14 @@ class Payload:
     release_s: float | None = None  # plant time it is let go (None: never)
 
     @classmethod
-    def parse(cls, t) -> Payload:
-        """Validate ``[plant.payload]`` (a :class:`hil.table.Table`)."""
-        payload = cls(t.number("mass", min=0.0, strict_min=True), t.number("at_s", 0.0, min=0.0),
-                      t.number("release_s", None, min=0.0))
+    def parse(cls, t) -> Payload | None:
+        """Validate ``[plant.payload]`` (a :class:`hil.table.Table`); ``mass = 0``: no payload
+        (None), so that a sweep over the mass can start from an empty hand."""
+        payload = cls(t.number("mass", min=0.0), t.number("at_s", 0.0, min=0.0), t.number("release_s", None, min=0.0))
         if payload.release_s is not None and payload.release_s <= payload.at_s:
             raise t.error("release_s", f"must be after at_s = {payload.at_s:g} s")
         t.done()
-        return payload
+        return payload if payload.mass > 0 else None
 
 
 @dataclass(frozen=True)

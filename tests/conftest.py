@@ -10,6 +10,11 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
 
+def run_configs() -> list[Path]:
+    """Every shipped run config (configs/sweeps holds sweep files, not run configs)."""
+    return sorted(p for p in CONFIGS.rglob("*.toml") if "sweeps" not in p.relative_to(CONFIGS).parts)
+
+
 def pytest_addoption(parser):
     parser.addoption("--hog", action="store_true",
                      help="run the suite next to a process that keeps one core busy (a loaded machine)")

@@ -4,7 +4,7 @@ import pytest
 from firmware_bridge.bus_budget import bus_load, frame_bits
 from hil.config import ConfigError, load_config
 
-from conftest import CONFIGS
+from conftest import CONFIGS, run_configs
 
 
 def test_frame_bits():
@@ -36,7 +36,7 @@ def test_seven_mit_joints_at_1khz_on_one_classical_bus_are_refused(tmp_path):
 
 
 def test_the_shipped_configs_fit(tmp_path):
-    paths = sorted(CONFIGS.rglob("*.toml"))
+    paths = run_configs()
     assert len(paths) >= 10
     for path in paths:
         cfg = load_config(path)

@@ -9,7 +9,7 @@ import tomllib
 
 import pytest
 
-from conftest import CONFIGS
+from conftest import CONFIGS, run_configs
 from js_clients import node, studio_base
 
 
@@ -32,7 +32,7 @@ def shipped_logs(tmp_path_factory):
     from hil.runner import run
     out = tmp_path_factory.mktemp("foxglove")
     logs = {}
-    for i, path in enumerate(sorted(CONFIGS.rglob("*.toml"))):
+    for i, path in enumerate(run_configs()):
         name = str(path.relative_to(CONFIGS))
         cfg = load_config(path, lockstep_overrides(path, f"fg{i}"))
         logs[name] = (run(cfg, out / f"{i}.mcap").log_path, cfg.loop.ticks)

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from conftest import CONFIGS, ROOT
+from conftest import CONFIGS, ROOT, run_configs
 from test_foxglove import lockstep_overrides
 
 PATH = re.compile(r"^/tick\.(?P<field>[A-Za-z_][A-Za-z0-9_.]*?)(?:\[(?P<index>\d+)\])?$")
@@ -64,7 +64,7 @@ def first_tick(path) -> tuple[dict, dict]:
             return json.loads(schema.data), json.loads(message.data)
 
 
-@pytest.mark.parametrize("config", sorted(p.relative_to(CONFIGS) for p in CONFIGS.rglob("*.toml")), ids=str)
+@pytest.mark.parametrize("config", [p.relative_to(CONFIGS) for p in run_configs()], ids=str)
 def test_a_layout_for_every_shipped_config_from_its_log_and_from_the_config(config, tmp_path):
     from hil.config import load_config
     from hil.layout import of_config, of_log

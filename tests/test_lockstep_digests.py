@@ -17,14 +17,14 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from conftest import CONFIGS, ROOT, tick_bytes  # noqa: E402
+from conftest import CONFIGS, ROOT, run_configs, tick_bytes  # noqa: E402
 
 DIGESTS = Path(__file__).resolve().parent / "vectors" / "lockstep_digests.json"
 
 
 def lockstep_configs() -> list[Path]:
     out = []
-    for path in sorted(CONFIGS.rglob("*.toml")):
+    for path in run_configs():
         raw = tomllib.loads(path.read_text())
         if raw.get("loop", {}).get("clock", "lockstep") == "lockstep" and raw.get("plant", {}).get("simulated", True):
             out.append(path)

@@ -152,7 +152,7 @@ def test_every_closed_form_config_loads_and_builds_its_arm_without_pinocchio():
         "from pathlib import Path\n"
         "from hil.config import ConfigError, load_config\n"
         "out = {}\n"
-        "for path in sorted(Path('configs').rglob('*.toml')):\n"
+        "for path in sorted(p for p in Path('configs').rglob('*.toml') if 'sweeps' not in p.parts):\n"
         "    try:\n"
         "        out[str(path)] = type(load_config(path).plant.build_model()).__name__\n"
         "    except ConfigError as e:\n"
