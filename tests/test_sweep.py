@@ -201,3 +201,29 @@ def test_the_plot_is_the_table_as_a_heat_map_with_failed_points_marked():
     assert marks == [(1, 1)]  # a = 1 (column 1), b = 2 (row 1)
     line = sweep_figure([r for r in rows if r["b"] == 1], ["a"], "m").axes[0].get_lines()[0]
     assert line.get_xdata().tolist() == [0, 1] and line.get_ydata().tolist() == [1.0, 11.0]
+
+
+def test_ctrl_c_stops_the_campaign_with_the_table_written(tmp_path):
+    import signal
+    import time
+    path = write_sweep(tmp_path, '''mode = "grid"
+[set]
+"loop.duration_s" = 0.5
+[[axes]]
+key = "controller.kd"
+linspace = [5.0, 50.0, 40]
+''')
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "sweep", str(path), "--out", str(out), "--jobs", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not ((out / "points.jsonl").exists() and (out / "points.jsonl").read_text().count("\n") >= 2):
+        assert time.monotonic() < deadline and proc.poll() is None, "no point finished"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "sweep interrupted" in err and "Traceback" not in err
+    import pandas as pd
+    done = pd.read_csv(out / "results.csv")
+    assert 2 <= len(done) < 40 and (done["stop_reason"] == "completed").all()
