@@ -141,7 +141,7 @@ class LogConfig:
     flush_interval_s: float  # at most this much of the log is lost if the process is killed
     writer: str = "process"  # "process": a writer process fed by a shared-memory ring; "inline": the loop's thread
     on_write_error: str = "stop"  # a failed write (a full disk): "stop" the run safely, or "continue" unlogged
-    scene_rate_hz: float = 30.0  # /tf and /scene (the arm in Foxglove's 3D panel) per second of run time; 0: none
+    scene_rate_hz: float = 10.0  # /tf and /scene (the arm in Foxglove's 3D panel) per second of run time; 0: none
     can_frames: bool = False  # every CAN frame sent and received, on /can/<bus>
 
 
@@ -571,6 +571,6 @@ def _log(t: Table, source: Path) -> LogConfig:
     cfg = LogConfig(Path(path) if path else None, t.number("flush_interval_s", 0.5, min=0.01, max=1.0),
                     t.string("writer", "process", choices=("process", "inline")),
                     t.string("on_write_error", "stop", choices=("stop", "continue")),
-                    t.number("scene_rate_hz", 30.0, min=0.0, max=1000.0), t.boolean("can_frames", False))
+                    t.number("scene_rate_hz", 10.0, min=0.0, max=1000.0), t.boolean("can_frames", False))
     t.done()
     return cfg

@@ -682,9 +682,41 @@ def sweep_figure(rows: list[dict], axes: list[str], metric: str):
     return fig
 
 
+def scatter_figure(rows: list[dict], axes: list[str], metric: str):
+    """A drawn sweep (random, Monte-Carlo): ``metric`` against each drawn number axis, one
+    panel each, coloured by the first axis with at most 6 values; red x: failed or stopped."""
+    Figure, _ = _matplotlib()
+    if not any(metric in r for r in rows):
+        raise PlotError(f"--metric {metric}: not a metric of this sweep")
+    groups = next((a for a in axes if len(_axis_labels([r.get(a) for r in rows])[0]) <= 6), None)
+    drawn = [a for a in axes if a != groups and _axis_labels([r.get(a) for r in rows])[1]]
+    if not drawn:
+        raise PlotError("--plot: no drawn number axis to plot against")
+    fig = Figure(figsize=(5.0 * len(drawn), 4.5), layout="constrained")
+    labels = _axis_labels([r.get(groups) for r in rows])[0] if groups else [None]
+    for i, axis in enumerate(drawn):
+        ax = fig.add_subplot(1, len(drawn), i + 1)
+        for c, label in enumerate(labels):
+            mine = [r for r in rows if groups is None or r.get(groups) == label]
+            ok = [r for r in mine if r["stop_reason"] == "completed" and r["error"] is None and r.get(metric) is not None]
+            ax.plot([r[axis] for r in ok], [r[metric] for r in ok], "o", color=f"C{c}",
+                    label=f"{groups} = {orjson.dumps(label).decode()}" if groups else metric)
+        bad = [r for r in rows if r["stop_reason"] != "completed" or r["error"] is not None]
+        if bad:
+            ax.plot([r[axis] for r in bad], [r.get(metric) if r.get(metric) is not None else np.nan for r in bad],
+                    "x", color="#d62728", markersize=10, mew=2, label="failed or stopped")
+        ax.set_xlabel(axis)
+        ax.set_ylabel(metric)
+        _legend(ax)
+    return fig
+
+
 def plot_sweep(rows: list[dict], sweep, metric: str, out: str | Path) -> Path:
-    """Write :func:`sweep_figure` of a sweep's ``rows`` to ``out`` (a PNG)."""
+    """Write the sweep's figure to ``out`` (a PNG): :func:`sweep_figure` for a grid,
+    :func:`scatter_figure` for drawn points."""
     path, folder = prepare_output(out)
     if folder:
         raise PlotError(f"--plot {out}: a sweep's plot is one file, give a .png path")
-    return _save(sweep_figure(rows, [a.key for a in sweep.axes], metric), path)
+    axes = [a.key for a in sweep.axes]
+    make = sweep_figure if sweep.mode == "grid" else scatter_figure
+    return _save(make(rows, axes, metric), path)

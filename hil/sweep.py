@@ -4,8 +4,8 @@ one table at the end (``hil sweep SWEEP.toml --out DIR``).
 A sweep file names a ``base`` config (relative to the sweep file), fixed overrides
 ``[set]`` for every point, and ``[[axes]]``, each a config key path with ``values``, a
 ``linspace`` or ``logspace`` ``[start, stop, count]``, or a distribution (``uniform =
-[low, high]`` or ``normal = [mean, sd]``, ``relative = true`` to scale the base
-config's own value by it). ``mode``:
+[low, high]`` or ``normal = [mean, sd]``; ``relative = true``: the base config's own value times it,
+the table holding the factor). ``mode``:
 
 * ``grid``: every combination of the axes' values (a distribution is not a grid axis);
 * ``random``: ``points`` points, each axis drawn from its values (uniformly) or its
@@ -58,16 +58,20 @@ class Axis:
     params: tuple[float, float] = (0.0, 0.0)
     relative: bool = False
 
-    def draw(self, rng: np.random.Generator, base_value):
+    def draw(self, rng: np.random.Generator):
+        """One of the values, or a draw from the distribution (a factor, for a relative axis)."""
         if self.values is not None:
             return self.values[int(rng.integers(len(self.values)))]
         a, b = self.params
-        x = float(rng.uniform(a, b) if self.distribution == "uniform" else rng.normal(a, b))
+        return float(rng.uniform(a, b) if self.distribution == "uniform" else rng.normal(a, b))
+
+    def value(self, x, base_value):
+        """The config value for ``x``: ``x`` itself, or (``relative``) the base config's value times it."""
         if not self.relative:
             return x
         if isinstance(base_value, list):
-            return [x * float(v) for v in base_value]
-        return x * float(base_value)
+            return [float(x) * float(v) for v in base_value]
+        return float(x) * float(base_value)
 
 
 @dataclass(frozen=True)
@@ -114,14 +118,15 @@ def _axis(path: Path, i: int, t: dict) -> Axis:
     if kind == "values":
         if not isinstance(spec, list) or not spec:
             raise _error(path, f"{where}.values", "an empty axis: give at least one value")
-        return Axis(t["key"], tuple(spec))
+        return Axis(t["key"], tuple(spec), relative=bool(t.get("relative", False)))
     if not (isinstance(spec, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in spec)):
         raise _error(path, f"{where}.{kind}", "numbers expected")
     if kind in ("linspace", "logspace"):
         if len(spec) != 3 or spec[2] < 1 or spec[2] != int(spec[2]):
             raise _error(path, f"{where}.{kind}", "[start, stop, count] with count >= 1 expected")
         make = np.linspace if kind == "linspace" else np.logspace
-        return Axis(t["key"], tuple(float(x) for x in make(spec[0], spec[1], int(spec[2]))))
+        return Axis(t["key"], tuple(float(x) for x in make(spec[0], spec[1], int(spec[2]))),
+                    relative=bool(t.get("relative", False)))
     if len(spec) != 2 or (kind == "uniform" and not spec[0] <= spec[1]) or (kind == "normal" and spec[1] < 0):
         raise _error(path, f"{where}.{kind}", "[low, high] expected" if kind == "uniform" else "[mean, sd >= 0] expected")
     return Axis(t["key"], distribution=kind, params=(float(spec[0]), float(spec[1])),
@@ -209,21 +214,21 @@ def _get(raw: dict, key: str):
 def _points(sweep: Sweep, base_raw: dict):
     # a point is a process of its own already: its log is written in it (the same bytes)
     fixed = ['log.writer="inline"', *(f"{k}={toml_value(v)}" for k, v in sweep.fixed.items())]
+    base = {}
+    for a in sweep.axes:
+        base[a.key] = _get(base_raw, a.key)
+        if a.relative and not isinstance(base[a.key], (int, float, list)):
+            raise SweepError(f"{sweep.path}: axis {a.key!r}: relative = true needs a number (or a list of them) in "
+                             f"the base config, which has {'none' if base[a.key] is None else toml_value(base[a.key])}")
+    # a relative axis's column holds its factor; the config gets the factor times the base value
     if sweep.mode == "grid":
-        for i, combo in enumerate(itertools.product(*(a.values for a in sweep.axes))):
-            values = {a.key: v for a, v in zip(sweep.axes, combo)}
-            yield Point(i, values, None, (*fixed, *(f"{k}={toml_value(v)}" for k, v in values.items())))
-        return
-    for i in range(sweep.points):
-        rng = np.random.default_rng([sweep.seed, i])
-        values = {}
-        for a in sweep.axes:
-            base_value = _get(base_raw, a.key)
-            if a.relative and not isinstance(base_value, (int, float, list)):
-                raise SweepError(f"{sweep.path}: axis {a.key!r}: relative = true needs a number in the base config, "
-                                 f"which has {toml_value(base_value) if base_value is not None else 'none'}")
-            values[a.key] = a.draw(rng, base_value)
-        yield Point(i, values, sweep.seed, (*fixed, *(f"{k}={toml_value(v)}" for k, v in values.items())))
+        combos = ((i, None, combo) for i, combo in enumerate(itertools.product(*(a.values for a in sweep.axes))))
+    else:
+        combos = ((i, sweep.seed, [a.draw(rng) for a in sweep.axes])
+                  for i in range(sweep.points) for rng in [np.random.default_rng([sweep.seed, i])])
+    for i, seed, combo in combos:
+        sets = (f"{a.key}={toml_value(a.value(v, base[a.key]))}" for a, v in zip(sweep.axes, combo))
+        yield Point(i, {a.key: v for a, v in zip(sweep.axes, combo)}, seed, (*fixed, *sets))
 
 
 def digest_of(resolved: dict) -> str:

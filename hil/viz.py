@@ -6,7 +6,10 @@ a line through the joints; the reference pose as a ghost beside it).
 
 The /events channel (JSON) stays the record that hil's own readers use; ``/log``
 carries the same events for the app. The arm is drawn at most ``rate_hz`` times a
-second of run time (30 by default: smooth to the eye, a few kB/s in the file).
+second of run time (10 by default: enough to follow the arm; a draw costs the log's
+writer process 0.4 ms (2-link) to 1.3 ms (6-DOF) of Python, which in a realtime run
+takes a core from the loop and the plant process in bursts: at 30 a second the SLCAN
+plant-process run's overruns went from 1.0 % to 2.4 % in this session's A/B runs).
 """
 from __future__ import annotations
 
@@ -89,14 +92,14 @@ class ArmScene:
 
     TF, SCENE = "/tf", "/scene"
 
-    def __init__(self, model, reference_space: str = "joint", rate_hz: float = 30.0):
+    def __init__(self, model, reference_space: str = "joint", rate_hz: float = 10.0):
         self.model, self.reference_space = model, reference_space
         self.period_s = 1.0 / rate_hz
         self._next_s = 0.0
         self._m = None
 
     @staticmethod
-    def of(model, reference_space: str = "joint", rate_hz: float = 30.0) -> ArmScene | None:
+    def of(model, reference_space: str = "joint", rate_hz: float = 10.0) -> ArmScene | None:
         """A scene for ``model``, or None if it has no kinematics to draw."""
         try:
             model.link_frames(np.zeros(model.n))

@@ -89,7 +89,9 @@ normal = [0.0005, 0.0001]
     assert all(p.seed == 7 for p in five) and len({p.digest for p in five}) == 5
     import tomllib
     base = tomllib.loads((CONFIGS / "two_link_sim.toml").read_text())["plant"]["links"][0]["mass"]
-    assert all(0.8 * base <= p.values["plant.links.0.mass"] <= 1.2 * base for p in five)
+    for p in five:  # the table holds the factor, the run the base config's mass times it
+        factor = p.values["plant.links.0.mass"]
+        assert 0.8 <= factor <= 1.2 and f"plant.links.0.mass={factor * base!r}" in p.overrides
 
 
 def test_resume_skips_finished_points(tmp_path):

@@ -80,7 +80,7 @@ def test_a_stopped_runs_log_panel_and_3d_view_in_foxglove_studio(tmp_path):
     levels = {e["kind"]: level for e, (level, _) in zip(log.events, entries)}
     assert levels["start"] == 2 and levels["fault_injected"] == 3 and levels["safety_stop"] == 4
     assert levels["stop"] == 4  # stopped on the safety stop, not completed
-    assert ch["/tf"]["messages"] == ch["/scene"]["messages"] == math.ceil(log.ticks * 30 / 1000)
+    assert ch["/tf"]["messages"] == ch["/scene"]["messages"] == math.ceil(log.ticks * cfg.log.scene_rate_hz / 1000)
     # the first frames: the arm at its first measured q
     q0 = log.topics["/joint_state"]["position_rad"][0]
     tf = {t["child_frame_id"]: t for t in ch["/tf"]["first"]["transforms"]}
