@@ -11,7 +11,12 @@ the table holding the factor). ``mode``:
 * ``random``: ``points`` points, each axis drawn from its values (uniformly) or its
   distribution;
 * ``montecarlo``: as random, but every axis a distribution (plant parameters, delays,
-  noise).
+  noise);
+* ``search``: ``points`` trials chosen by Optuna's TPE sampler (seeded) to minimise or
+  maximise ``[objective]``'s metric (``minimize = "worst.max_error_rad"``), a trial that
+  stopped or failed (or, with ``no_safety_stop``, the default, raised a safety event)
+  being infeasible; values are categories, a linspace or logspace a (log) range, uniform
+  a range (:mod:`hil.sweep_search`). Its random points are checked before it starts.
 
 Point i of a random or Monte-Carlo sweep draws from ``numpy.random.default_rng([seed,
 i])``: it is reproduced from the seed alone, whatever ran before it. Every point is an
@@ -20,7 +25,8 @@ resolved config and ``hil config`` reproduces it; ``keep_logs`` (``"none"``,
 ``"failed"``, ``"all"``) says which logs stay in ``DIR/logs``. The metrics are ``hil
 analyze --json``'s, flattened: ``shoulder.rms_error_rad`` per joint, ``worst.*`` over
 the joints, ``lyapunov.V_final``, ``timing.compute_us.p99``, with ``stop_reason``,
-``safety_events``, ``wall_s`` and ``error``.
+``safety_events``, ``wall_s`` and ``error``; ``window = "A:B"`` takes them over that
+window of run time, as ``hil analyze --window`` does.
 
 Every finished point is appended to ``DIR/points.jsonl`` at once (``--resume`` skips the
 points whose config digest it holds); ``DIR/results.csv`` and ``results.parquet`` are
@@ -42,7 +48,7 @@ import orjson
 from hil.errors import InputError
 from hil.toml_out import toml_value
 
-MODES = ("grid", "random", "montecarlo")
+MODES = ("grid", "random", "montecarlo", "search")
 KEEP_LOGS = ("none", "failed", "all")
 
 
@@ -57,6 +63,7 @@ class Axis:
     distribution: str | None = None  # "uniform" or "normal"
     params: tuple[float, float] = (0.0, 0.0)
     relative: bool = False
+    kind: str = "values"  # how it was given: values, linspace, logspace, uniform, normal
 
     def draw(self, rng: np.random.Generator):
         """One of the values, or a draw from the distribution (a factor, for a relative axis)."""
@@ -95,7 +102,9 @@ class Sweep:
     keep_logs: str
     metrics: tuple[str, ...] | None
     timeout_s: float
-    plan: list[Point] = field(default_factory=list)
+    window: str | None = None  # the metrics over this window of run time (hil analyze --window)
+    objective: tuple[str, str, bool] | None = None  # search: (minimize | maximize, metric, no_safety_stop)
+    plan: list[Point] = field(default_factory=list)  # search: the points checked before it starts, not run
 
 
 def _error(path: Path, key: str, problem: str) -> SweepError:
@@ -118,7 +127,7 @@ def _axis(path: Path, i: int, t: dict) -> Axis:
     if kind == "values":
         if not isinstance(spec, list) or not spec:
             raise _error(path, f"{where}.values", "an empty axis: give at least one value")
-        return Axis(t["key"], tuple(spec), relative=bool(t.get("relative", False)))
+        return Axis(t["key"], tuple(spec), relative=bool(t.get("relative", False)))  # kind: values
     if not (isinstance(spec, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in spec)):
         raise _error(path, f"{where}.{kind}", "numbers expected")
     if kind in ("linspace", "logspace"):
@@ -126,11 +135,11 @@ def _axis(path: Path, i: int, t: dict) -> Axis:
             raise _error(path, f"{where}.{kind}", "[start, stop, count] with count >= 1 expected")
         make = np.linspace if kind == "linspace" else np.logspace
         return Axis(t["key"], tuple(float(x) for x in make(spec[0], spec[1], int(spec[2]))),
-                    relative=bool(t.get("relative", False)))
+                    relative=bool(t.get("relative", False)), kind=kind)
     if len(spec) != 2 or (kind == "uniform" and not spec[0] <= spec[1]) or (kind == "normal" and spec[1] < 0):
         raise _error(path, f"{where}.{kind}", "[low, high] expected" if kind == "uniform" else "[mean, sd >= 0] expected")
     return Axis(t["key"], distribution=kind, params=(float(spec[0]), float(spec[1])),
-                relative=bool(t.get("relative", False)))
+                relative=bool(t.get("relative", False)), kind=kind)
 
 
 def load_sweep(path: str | Path, max_points: int = 10_000) -> Sweep:
@@ -146,7 +155,7 @@ def load_sweep(path: str | Path, max_points: int = 10_000) -> Sweep:
         raise SweepError(f"{path}: sweep file not found") from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
         raise SweepError(f"{path}: cannot read the sweep: {e}") from None
-    known = {"base", "mode", "set", "axes", "points", "seed", "keep_logs", "metrics", "timeout_s"}
+    known = {"base", "mode", "set", "axes", "points", "seed", "keep_logs", "metrics", "timeout_s", "objective", "window"}
     if unknown := sorted(set(raw) - known):
         raise _error(path, unknown[0], f"unknown key ({', '.join(sorted(known))})")
     if not isinstance(raw.get("base"), str):
@@ -167,6 +176,10 @@ def load_sweep(path: str | Path, max_points: int = 10_000) -> Sweep:
         raise _error(path, "mode", f"a grid takes values, linspace or logspace; axis {bad.key!r} is a distribution")
     if mode == "montecarlo" and (bad := next((a for a in axes if a.values is not None), None)):
         raise _error(path, "mode", f"a Monte-Carlo sweep draws from distributions; axis {bad.key!r} lists values")
+    if mode == "search" and (bad := next((a for a in axes if a.kind == "normal"), None)):
+        raise _error(path, "mode", f"a search takes values, ranges (linspace, logspace) or uniform; axis {bad.key!r} "
+                                   f"is normal")
+    objective = _objective(path, raw.get("objective"), mode)
     points = raw.get("points", 0 if mode == "grid" else None)
     if mode != "grid" and (not isinstance(points, int) or points < 1):
         raise _error(path, "points", f"a {mode} sweep needs points = N (N >= 1)")
@@ -179,8 +192,15 @@ def load_sweep(path: str | Path, max_points: int = 10_000) -> Sweep:
     fixed = raw.get("set", {})
     if not isinstance(fixed, dict):
         raise _error(path, "set", "a table of \"key.path\" = value expected")
+    window = raw.get("window")
+    if window is not None:
+        from hil.analysis import parse_window
+        try:
+            parse_window(window)
+        except Exception as e:
+            raise _error(path, "window", str(e)) from None
     sweep = Sweep(path, base, mode, axes, fixed, points or 0, int(raw.get("seed", 0)), keep,
-                  tuple(metrics) if metrics else None, float(timeout))
+                  tuple(metrics) if metrics else None, float(timeout), window, objective)
     count = math.prod(len(a.values) for a in axes) if mode == "grid" else points
     if count > max_points:
         raise _error(path, "axes" if mode == "grid" else "points",
@@ -196,6 +216,19 @@ def load_sweep(path: str | Path, max_points: int = 10_000) -> Sweep:
                              f"{cfg.loop.clock} (set \"loop.clock\" = \"lockstep\")")
         sweep.plan.append(Point(point.index, point.values, point.seed, point.overrides, digest_of(cfg.resolved)))
     return sweep
+
+
+def _objective(path: Path, t, mode: str) -> tuple[str, str, bool] | None:
+    if mode != "search":
+        if t is not None:
+            raise _error(path, "objective", f"only a search has one (mode = \"search\"), this is {mode!r}")
+        return None
+    if not isinstance(t, dict) or len({"minimize", "maximize"} & set(t)) != 1:
+        raise _error(path, "objective", "a search needs [objective] with minimize = \"METRIC\" or maximize = \"METRIC\"")
+    if unknown := sorted(set(t) - {"minimize", "maximize", "no_safety_stop"}):
+        raise _error(path, f"objective.{unknown[0]}", "unknown key (minimize, maximize, no_safety_stop)")
+    direction = "minimize" if "minimize" in t else "maximize"
+    return direction, str(t[direction]), bool(t.get("no_safety_stop", True))
 
 
 def _describe(values: dict) -> str:
@@ -268,7 +301,7 @@ def flatten(metrics: dict) -> dict:
     return out
 
 
-def run_point(base: str, overrides: tuple[str, ...], log_path: str, keep: str) -> dict:
+def run_point(base: str, overrides: tuple[str, ...], log_path: str, keep: str, window: str | None = None) -> dict:
     """One point, in whichever process the engine gives it: the run, its metrics, its log
     kept or removed. Never raises for the run's own failure (a stop is a result)."""
     from hil.analysis import analyze
@@ -283,7 +316,7 @@ def run_point(base: str, overrides: tuple[str, ...], log_path: str, keep: str) -
     except Exception as e:  # a safety stop, a controller fault: the point's result
         row["stop_reason"] = str(e).splitlines()[0] if str(e) else type(e).__name__
     try:
-        row.update(flatten(analyze(path)))
+        row.update(flatten(analyze(path, window)))
     except Exception as e:
         row["error"] = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
     row["wall_s"] = time.perf_counter() - t0
@@ -339,6 +372,10 @@ def run_campaign(sweep: Sweep, out: Path, engine, resume: bool = False, progress
     ``engine`` (:class:`hil.sweep_engines.Engine`), appending each result as it comes;
     the table (``results.csv``, ``results.parquet``) is written at the end, and on Ctrl-C
     (KeyboardInterrupt is raised again once it is)."""
+    if sweep.mode == "search":
+        from hil.sweep_search import run_search
+
+        return run_search(sweep, out, engine, resume, progress)
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     journal = out / "points.jsonl"

@@ -25,6 +25,9 @@ def _error_text(e: BaseException) -> str:
 
 
 class Engine(ABC):
+    #: how many points run at once (a search asks for this many at a time)
+    parallelism: int = 1
+
     @abstractmethod
     def map(self, sweep: Sweep, points: list[Point], out: Path):
         """(point, result) for each of ``points``, in the order they finish."""
@@ -42,7 +45,7 @@ class LocalEngine(Engine):
         except ImportError as e:
             raise EngineError(f"the local engine needs pebble ({e}): pip install pebble") from None
         self._pebble = pebble
-        self.jobs = jobs or len(os.sched_getaffinity(0))
+        self.jobs = self.parallelism = jobs or len(os.sched_getaffinity(0))
         self._pool = None
 
     def map(self, sweep: Sweep, points: list[Point], out: Path):
@@ -51,7 +54,7 @@ class LocalEngine(Engine):
         self._pool = self._pebble.ProcessPool(max_workers=self.jobs)
         try:
             futures = {self._pool.schedule(run_point, args=(str(sweep.base), point.overrides,
-                                                            str(_log_path(out, point)), sweep.keep_logs),
+                                                            str(_log_path(out, point)), sweep.keep_logs, sweep.window),
                                            timeout=sweep.timeout_s): point for point in points}
             for future in as_completed(futures):
                 point = futures[future]
@@ -90,6 +93,7 @@ class DaskEngine(Engine):
         except Exception as e:
             raise EngineError(f"--engine dask: cannot reach the scheduler at {address}: {_error_text(e)}") from None
         self.logs = logs
+        self.parallelism = max(1, sum(self._client.nthreads().values()))
 
     def map(self, sweep: Sweep, points: list[Point], out: Path):
         from dask.distributed import as_completed
@@ -97,7 +101,7 @@ class DaskEngine(Engine):
         futures = {}
         for point in points:
             f = self._client.submit(_dask_point, str(sweep.base), point.overrides, str(_log_path(out, point)),
-                                    sweep.keep_logs, self.logs == "return", pure=False)
+                                    sweep.keep_logs, sweep.window, self.logs == "return", pure=False)
             futures[f] = point
         try:
             for future in as_completed(futures):
@@ -113,16 +117,16 @@ class DaskEngine(Engine):
         self._client.close()
 
 
-def _dask_point(base: str, overrides, log_path: str, keep: str, return_log: bool) -> dict:
+def _dask_point(base: str, overrides, log_path: str, keep: str, window, return_log: bool) -> dict:
     """run_point on a Dask worker; with ``return_log`` the kept log comes back as bytes
     (written under a worker-local temporary name first)."""
     import tempfile
 
     if not return_log:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
-        return run_point(base, overrides, log_path, keep)
+        return run_point(base, overrides, log_path, keep, window)
     with tempfile.TemporaryDirectory() as tmp:
-        row = run_point(base, overrides, str(Path(tmp) / Path(log_path).name), keep)
+        row = run_point(base, overrides, str(Path(tmp) / Path(log_path).name), keep, window)
         if row.get("log"):
             row["log_bytes"] = Path(row["log"]).read_bytes()
             row["log"] = None

@@ -229,3 +229,49 @@ linspace = [5.0, 50.0, 40]
     import pandas as pd
     done = pd.read_csv(out / "results.csv")
     assert 2 <= len(done) < 40 and (done["stop_reason"] == "completed").all()
+
+
+SEARCH = '''mode = "search"
+points = {n}
+seed = 3
+keep_logs = "none"
+[objective]
+minimize = "worst.rms_error_rad"
+[set]
+"loop.duration_s" = 0.3
+[[axes]]
+key = "controller.kd"
+linspace = [2.0, 60.0, 2]
+[[axes]]
+key = "controller.lambda"
+values = [[2.0, 2.0], [10.0, 10.0]]
+'''
+
+
+def test_a_search_is_optunas_seeded_trials_with_the_best_marked_and_resumes(tmp_path):
+    pytest.importorskip("optuna", reason="the search extra (optuna) is not installed")
+    from hil.sweep import load_sweep, run_campaign
+    from hil.sweep_engines import LocalEngine
+    rows = run_campaign(load_sweep(write_sweep(tmp_path, SEARCH.format(n=5), "a.toml")), tmp_path / "a",
+                        LocalEngine(jobs=1))
+    assert [r["point"] for r in rows] == [0, 1, 2, 3, 4]
+    assert all(2.0 <= r["controller.kd"] <= 60.0 and r["controller.lambda"] in ([2.0, 2.0], [10.0, 10.0])
+               for r in rows)
+    best = [r for r in rows if r["best"]]
+    assert len(best) == 1 and best[0]["worst.rms_error_rad"] == min(r["worst.rms_error_rad"] for r in rows)
+    # the same seed asks the same trials; --resume tells Optuna the five done and runs two more
+    again = run_campaign(load_sweep(write_sweep(tmp_path, SEARCH.format(n=5), "b.toml")), tmp_path / "b",
+                         LocalEngine(jobs=1))
+    assert [(r["controller.kd"], r["controller.lambda"]) for r in again] == \
+        [(r["controller.kd"], r["controller.lambda"]) for r in rows]
+    more = run_campaign(load_sweep(write_sweep(tmp_path, SEARCH.format(n=7), "a.toml")), tmp_path / "a",
+                        LocalEngine(jobs=1), resume=True)
+    assert len(more) == 7 and [steady(r) for r in more[:5]] == [{**steady(r), "best": r2["best"]}
+                                                                for r, r2 in zip(rows, more[:5])]
+    assert (tmp_path / "a" / "points.jsonl").read_text().count("\n") == 7
+
+
+def test_a_search_without_an_objective_is_one_line(tmp_path):
+    path = write_sweep(tmp_path, SEARCH.format(n=2).replace('[objective]\nminimize = "worst.rms_error_rad"\n', ""))
+    r = hil("sweep", path, "--out", tmp_path / "out")
+    assert r.returncode == 2 and "objective: a search needs [objective] with minimize" in r.stderr
