@@ -68,6 +68,10 @@ def test_the_issues_form_runs_and_each_row_is_the_run_by_hand(tmp_path):
     # the kept log stores its resolved config: hil config reproduces the point
     kept = hil("config", row["log"])
     assert kept.returncode == 0 and "mass = 0.8" in kept.stdout and "lambda = [10.0, 10.0]" in kept.stdout
+    # hil compare takes a sweep's kept logs (one config: they are told apart by their file names)
+    compared = hil("compare", *sorted(r["log"] for r in rows), "--json")
+    assert compared.returncode == 0, compared.stderr
+    assert len(json.loads(compared.stdout)) == 4
 
 
 def test_monte_carlo_points_are_reproducible_from_their_seeds(tmp_path):
@@ -210,7 +214,7 @@ def test_ctrl_c_stops_the_campaign_with_the_table_written(tmp_path):
     import time
     path = write_sweep(tmp_path, '''mode = "grid"
 [set]
-"loop.duration_s" = 0.5
+"loop.duration_s" = 3.0
 [[axes]]
 key = "controller.kd"
 linspace = [5.0, 50.0, 40]
@@ -221,7 +225,7 @@ linspace = [5.0, 50.0, 40]
     deadline = time.monotonic() + 120
     while not ((out / "points.jsonl").exists() and (out / "points.jsonl").read_text().count("\n") >= 2):
         assert time.monotonic() < deadline and proc.poll() is None, "no point finished"
-        time.sleep(0.05)
+        time.sleep(0.01)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
