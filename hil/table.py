@@ -130,6 +130,20 @@ class Table:
             out.append(self._check_range(key, float(x), min, max, strict_min))
         return self._keep(key, np.array(out * n if not isinstance(v, list) else out, dtype=float))
 
+    def matrix(self, key: str, rows: int, default: Any = REQUIRED, *, each: str = "joint") -> np.ndarray:
+        """``rows`` lists of numbers, all as long (one list per joint): an array (rows, columns)."""
+        self._note(key, f"numbers per {each} (a list each)", default)
+        v = self._raw(key, default)
+        if v is None:
+            return None
+        if not isinstance(v, list) or len(v) != rows or not all(isinstance(r, list) and r for r in v):
+            raise self.error(key, f"expected {rows} lists of numbers (one per {each})")
+        if len({len(r) for r in v}) != 1:
+            raise self.error(key, f"expected lists of one length, got lengths {[len(r) for r in v]}")
+        if any(isinstance(x, bool) or not isinstance(x, (int, float)) for r in v for x in r):
+            raise self.error(key, "expected numbers")
+        return self._keep(key, np.array(v, dtype=float))
+
     def table(self, key: str, required: bool = False) -> Table | None:
         self._note(key, "table", REQUIRED if required else None)
         v = self._raw(key, REQUIRED if required else None)

@@ -2,8 +2,9 @@
 
 Joint space (q_d [rad] per joint): ``step`` (set-point), ``one_minus_cos``
 (q_d = offset + A (1 - cos 2 pi f t), which starts at rest at the offset),
-``sine`` and ``min_jerk`` (point to point, zero velocity and acceleration at both
-ends). Every parameter takes one number per joint or one number for all joints.
+``sine``, ``min_jerk`` (point to point, zero velocity and acceleration at both
+ends) and ``fourier`` (a finite Fourier series, to excite the arm for identification).
+Every parameter takes one number per joint or one number for all joints.
 
 Task space (x_d [m] of the end effector along the model's task axes): ``point``, ``line``
 (minimum-jerk along a straight segment) and ``circle``. The :class:`Reference`
@@ -218,8 +219,38 @@ class WallSlide(Trajectory):
                          np.array([self.A * self.w**2 * math.cos(wt), fdd]))
 
 
+class Fourier(Trajectory):
+    """An exciting trajectory for identification (Swevers et al.'s finite Fourier series):
+    per joint i, with w = 2 pi base_frequency_hz and harmonics l = 1..L,
+
+        q_d,i   = offset_i + sum_l ( a_il / (w l) sin(w l t) - b_il / (w l) cos(w l t) )
+        q_d,i'  = sum_l ( a_il cos(w l t) + b_il sin(w l t) )
+        q_d,i'' = sum_l w l ( -a_il sin(w l t) + b_il cos(w l t) )
+
+    ``a`` and ``b`` [rad/s] hold one list of L coefficients per joint; the series
+    repeats every 1 / base_frequency_hz seconds."""
+
+    def __init__(self, offset_rad: np.ndarray, base_frequency_hz: float, a: np.ndarray, b: np.ndarray):
+        self.offset, self.a, self.b = offset_rad, a, b
+        self.wl = 2.0 * math.pi * base_frequency_hz * np.arange(1, a.shape[1] + 1)  # w l, per harmonic
+
+    @classmethod
+    def parse(cls, t: Table, n: int) -> Fourier:
+        f = t.number("base_frequency_hz", min=0.0, strict_min=True)
+        a = t.matrix("a", n)
+        b = t.matrix("b", n, np.zeros_like(a).tolist())
+        if b.shape != a.shape:
+            raise t.error("b", f"expected {a.shape[1]} coefficients per joint, as a has")
+        return cls(t.per_joint("offset_rad", n, 0.0), f, a, b)
+
+    def sample(self, t_s: float) -> Reference:
+        s, c = np.sin(self.wl * t_s), np.cos(self.wl * t_s)
+        return Reference(self.offset + (self.a * s - self.b * c) @ (1.0 / self.wl),
+                         self.a @ c + self.b @ s, (self.b * c - self.a * s) @ self.wl)
+
+
 TRAJECTORIES: dict[str, type[Trajectory]] = {
-    "step": Step, "one_minus_cos": OneMinusCos, "sine": Sine, "min_jerk": MinJerk,
+    "step": Step, "one_minus_cos": OneMinusCos, "sine": Sine, "min_jerk": MinJerk, "fourier": Fourier,
     "point": Point, "line": Line, "circle": Circle, "force": ForceProfile, "wall_slide": WallSlide,
 }
 

@@ -15,6 +15,8 @@ PARAMS = {
     "one_minus_cos": {"offset_rad": [0.1, -0.2], "amplitude_rad": [0.5, 0.3], "frequency_hz": [0.5, 1.5]},
     "sine": {"offset_rad": 0.0, "amplitude_rad": [0.5, 0.3], "frequency_hz": 2.0, "phase_rad": [0.0, 1.0]},
     "min_jerk": {"start_rad": [0.0, 1.0], "target_rad": [1.0, -0.5], "duration_s": 1.2, "at_s": 0.2},
+    "fourier": {"offset_rad": [0.2, -0.1], "base_frequency_hz": 0.1, "a": [[0.3, -0.2, 0.1], [0.1, 0.4, -0.2]],
+                "b": [[0.0, 0.2, 0.1], [-0.3, 0.0, 0.2]]},
     "point": {"target_m": [0.3, -0.2]},
     "line": {"start_m": [0.3, -0.2], "target_m": [0.1, -0.4], "duration_s": 1.0, "at_s": 0.5},
     "circle": {"center_m": [0.2, -0.3], "radius_m": 0.08, "frequency_hz": 0.7, "phase_rad": 0.3},
@@ -92,3 +94,19 @@ def test_payload_grasp_is_an_event_and_pid_recovers(tmp_path):
 def test_hardware_configs_stop_a_loop_that_cannot_keep_its_rate(name):
     cfg = load_config(CONFIGS / "hardware" / name)
     assert cfg.safety.overrun_limit > 0 and cfg.safety.overrun_grace_s > 0
+
+
+def test_a_fourier_series_is_periodic_and_its_coefficients_are_checked():
+    from hil.table import ConfigError
+    f = TRAJECTORIES["fourier"].parse(Table(dict(PARAMS["fourier"]), "trajectory", "test"), 2)
+    for t in (0.3, 1.7, 4.2):
+        assert np.allclose(f.sample(t).q_d, f.sample(t + 10.0).q_d)  # 1 / base_frequency_hz
+        assert np.allclose(f.sample(t).qd_d, f.sample(t + 10.0).qd_d)
+    # the velocity at t = 0 is the sum of the a coefficients (cos 0 = 1, sin 0 = 0)
+    assert np.allclose(f.sample(0.0).qd_d, [0.2, 0.3])
+    bad = dict(PARAMS["fourier"], b=[[0.0, 0.1], [0.0, 0.1]])
+    with pytest.raises(ConfigError, match="trajectory.b: expected 3 coefficients per joint"):
+        TRAJECTORIES["fourier"].parse(Table(bad, "trajectory", "test"), 2)
+    with pytest.raises(ConfigError, match=r"trajectory.a: expected lists of one length, got lengths \[3, 2\]"):
+        TRAJECTORIES["fourier"].parse(Table(dict(PARAMS["fourier"], a=[[0.1, 0.2, 0.3], [0.1, 0.2]]), "trajectory",
+                                            "test"), 2)
