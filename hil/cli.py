@@ -267,6 +267,40 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def cmd_identify(args) -> int:
+    """The arm's parameters from a log, on the regressor the adaptive laws use."""
+    from hil.config import parse_config
+    from hil.identify import format_identification, identify
+    from hil.log_reader import read_log
+
+    log = read_log(args.log)
+    try:
+        model = parse_config(dict(log.config), Path(log.config.get("source", args.log))).model
+    except ConfigError as e:
+        raise LogError(f"{args.log}: its stored config does not build the arm model: {e}") from None
+    result = identify(log, model, args.window, args.cutoff_hz, args.friction)
+    print(json.dumps(result.as_dict(), indent=2) if args.json else format_identification(result))
+    return 0
+
+
+def cmd_excite(args) -> int:
+    """A fourier [trajectory] that excites the config's arm for identification, as TOML."""
+    from hil.excite import excite
+
+    cfg = load_config(args.config, args.set)
+    print(f"optimising {args.harmonics} harmonics at {args.base_frequency_hz:g} Hz for {cfg.source.name} "
+          f"(scipy's SLSQP, a minute or so) ...", file=sys.stderr, flush=True)
+    e = excite(cfg, args.harmonics, args.base_frequency_hz, friction=not args.no_friction)
+    out = Path(args.out)
+    try:
+        out.write_text(e.toml())
+    except OSError as err:
+        raise LogError(f"--out {out}: {err.strerror or err}") from None
+    print(f"condition number {e.condition_number:.4g}, largest torque {100 * e.max_torque_fraction:.0f} % of a "
+          f"joint's limit -> {out} (paste it over the config's [trajectory])")
+    return 0
+
+
 def cmd_export(args) -> int:
     """One row per tick, one column per signal (with --events: one row per event), as CSV
     or Parquet; Parquet carries the run's config, joints and rate as schema metadata. The
@@ -477,6 +511,21 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--plot", metavar="FILE.png", help="draw --metric against the axes (one: a line, two: a heat map)")
     w.add_argument("--metric", default="worst.max_error_rad", help="the metric --plot draws")
     w.set_defaults(func=cmd_sweep)
+    i = sub.add_parser("identify", help="identify the arm's parameters from a logged run (weighted least squares)")
+    i.add_argument("log", help="MCAP log written by hil run (an exciting run: configs/two_link_excite.toml)")
+    i.add_argument("--window", help="A:B seconds of run time to use (default: all)")
+    i.add_argument("--friction", action="store_true", help="also identify viscous and Coulomb friction per joint")
+    i.add_argument("--cutoff-hz", type=float, default=5.0, help="the zero-phase low-pass before q'' (default 5 Hz)")
+    i.add_argument("--json", action="store_true", help="print one JSON object")
+    i.set_defaults(func=cmd_identify)
+    x = sub.add_parser("excite", help="choose a fourier trajectory that excites the arm for hil identify")
+    x.add_argument("config", help="the config whose arm and joint limits to use")
+    x.add_argument("--out", required=True, help="the [trajectory] table to write (TOML)")
+    x.add_argument("--harmonics", type=int, default=4)
+    x.add_argument("--base-frequency-hz", type=float, default=0.25)
+    x.add_argument("--no-friction", action="store_true", help="leave the friction columns out of the regressor")
+    x.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
+    x.set_defaults(func=cmd_excite)
     y = sub.add_parser("layout", help="write a Foxglove layout made for a run: every joint, the law's internals, the 3D arm")
     y.add_argument("source", metavar="LOG|CONFIG", help="an MCAP log (its channels) or a config (.toml)")
     y.add_argument("--out", required=True, help="the layout file to write (JSON)")

@@ -1,0 +1,127 @@
+"""An exciting trajectory for identification (``hil excite CONFIG --out TRAJ.toml``):
+the coefficients of a ``fourier`` trajectory chosen to make the stacked regressor of
+one period well conditioned, within the joints' limits.
+
+The series is Swevers et al.'s (:class:`hil.trajectories.Fourier`), ``harmonics`` per
+joint at ``base_frequency_hz``. The offsets put q_d(0) at the config's start pose
+(``[plant] q0_rad``) and the last harmonic's a makes q_d'(0) = 0, so a run starts at
+rest where the arm is. ``scipy.optimize.minimize`` (SLSQP) minimises the condition
+number of Y (unit-norm columns; friction columns with ``friction``) over ``samples``
+points of a period, under the constraints at those points: positions inside the
+joints' limits (less ``margin_rad``), speeds under ``velocity_max_rad_s`` (the joint's,
+else ``default_velocity_rad_s``), and the model's inverse-dynamics torque under
+``torque_fraction`` of each joint's limit; then checked on a grid ten times finer (and
+shrunk by 3 % steps until it holds there).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.errors import InputError
+
+
+class ExcitationError(InputError):
+    """No trajectory found within the limits; one line."""
+
+
+@dataclass
+class Excitation:
+    offset_rad: np.ndarray
+    base_frequency_hz: float
+    a: np.ndarray
+    b: np.ndarray
+    condition_number: float
+    max_torque_fraction: float
+
+    def toml(self) -> str:
+        rows = lambda m: "[" + ", ".join("[" + ", ".join(f"{x:.6g}" for x in r) + "]" for r in m) + "]"  # noqa: E731
+        return (f"# hil excite: the regressor's condition number over one period is {self.condition_number:.4g}\n"
+                f"# (unit-norm columns); the largest torque is {100 * self.max_torque_fraction:.0f} % of a joint's limit\n"
+                f"[trajectory]\nkind = \"fourier\"\n"
+                f"offset_rad = [{', '.join(f'{x:.6g}' for x in self.offset_rad)}]\n"
+                f"base_frequency_hz = {self.base_frequency_hz:g}\na = {rows(self.a)}\nb = {rows(self.b)}\n")
+
+
+def _series(x: np.ndarray, n: int, L: int, wl: np.ndarray, q0: np.ndarray, t: np.ndarray):
+    """(offset, a, b, q, qd, qdd) of the parameter vector ``x`` (the free a's and all b's)."""
+    a_free = x[:n * (L - 1)].reshape(n, L - 1)
+    a = np.hstack([a_free, -a_free.sum(axis=1, keepdims=True)])  # q_d'(0) = sum a = 0
+    b = x[n * (L - 1):].reshape(n, L)
+    offset = q0 + b @ (1.0 / wl)  # q_d(0) = q0
+    s, c = np.sin(np.outer(t, wl)), np.cos(np.outer(t, wl))  # (samples, L)
+    q = offset + (s / wl) @ a.T - (c / wl) @ b.T
+    qd = c @ a.T + s @ b.T
+    qdd = (c * wl) @ b.T - (s * wl) @ a.T
+    return offset, a, b, q, qd, qdd
+
+
+def excite(cfg, harmonics: int = 4, base_frequency_hz: float = 0.25, samples: int = 80, friction: bool = True,
+           margin_rad: float = 0.1, default_velocity_rad_s: float = 3.0, torque_fraction: float = 0.8,
+           seed: int = 0) -> Excitation:
+    from scipy.optimize import minimize
+
+    model, n, L = cfg.model, len(cfg.joints), harmonics
+    q0 = np.asarray(cfg.plant.q0_rad, dtype=float)
+    wl = 2.0 * math.pi * base_frequency_hz * np.arange(1, L + 1)
+    t = np.linspace(0.0, 1.0 / base_frequency_hz, samples, endpoint=False)
+    lo = np.array([j.position_min_rad for j in cfg.joints]) + margin_rad
+    hi = np.array([j.position_max_rad for j in cfg.joints]) - margin_rad
+    vmax = np.array([j.velocity_max_rad_s if math.isfinite(j.velocity_max_rad_s) else default_velocity_rad_s
+                     for j in cfg.joints])
+    tmax = torque_fraction * np.array([j.torque_limit_nm for j in cfg.joints])
+
+    def regressor(q, qd, qdd):
+        rows = [model.regressor(q[k], qd[k], qd[k], qdd[k], friction=friction) for k in range(len(q))]
+        if friction:
+            rows = [np.hstack([Y, np.diag(np.tanh(qd[k] / model.coulomb_velocity_rad_s))]) for k, Y in enumerate(rows)]
+        return np.vstack(rows)
+
+    def condition(x):
+        *_, q, qd, qdd = _series(x, n, L, wl, q0, t)
+        Y = regressor(q, qd, qdd)
+        norms = np.linalg.norm(Y, axis=0)
+        if (norms <= 1e-12).any():
+            return 1e12
+        s = np.linalg.svd(Y / norms, compute_uv=False)
+        return float(s[0] / s[-1])
+
+    def torques(q, qd, qdd):
+        return np.array([model.inertia_matrix(q[k]) @ qdd[k] + model.coriolis_matrix(q[k], qd[k]) @ qd[k]
+                         + model.gravity_torque(q[k]) + model.friction_torque(qd[k]) for k in range(len(q))])
+
+    def limits(x):  # >= 0 where the trajectory is inside every limit
+        *_, q, qd, qdd = _series(x, n, L, wl, q0, t)
+        parts = [(q - lo).ravel(), (hi - q).ravel(), (vmax - np.abs(qd)).ravel()]
+        parts.append((tmax - np.abs(torques(q, qd, qdd))).ravel())
+        return np.concatenate([p[np.isfinite(p)] for p in parts])
+
+    rng = np.random.default_rng(seed)
+    best = None
+    for _ in range(3):  # a few starts: the condition number has many local minima
+        x0 = 0.1 * rng.standard_normal(n * (L - 1) + n * L)
+        res = minimize(condition, x0, method="SLSQP", constraints=[{"type": "ineq", "fun": limits}],
+                       options={"maxiter": 200, "ftol": 1e-6})
+        if limits(res.x).min() >= -1e-6 and (best is None or res.fun < best.fun):
+            best = res
+    if best is None:
+        raise ExcitationError(f"{cfg.source}: no exciting trajectory found within the joints' limits "
+                              f"(try more harmonics, a lower base frequency, or wider limits)")
+    # The constraints hold at the samples; between them the series may go a little past a
+    # limit. Checked on a grid ten times finer, and shrunk until it holds there too.
+    fine = np.linspace(0.0, 1.0 / base_frequency_hz, 10 * samples, endpoint=False)
+    x = best.x
+    for _ in range(20):
+        *_, q, qd, qdd = _series(x, n, L, wl, q0, fine)
+        if (q >= lo).all() and (q <= hi).all() and (np.abs(qd) <= vmax).all() \
+                and (np.abs(torques(q, qd, qdd)) <= tmax).all():
+            break
+        x = 0.97 * x
+    else:
+        raise ExcitationError(f"{cfg.source}: the trajectory found does not stay within the joints' limits "
+                              f"between its {samples} samples")
+    offset, a, b, q, qd, qdd = _series(x, n, L, wl, q0, fine)
+    fraction = float((np.abs(torques(q, qd, qdd)) / (tmax / torque_fraction)).max())
+    return Excitation(offset, base_frequency_hz, a, b, condition(x), fraction)

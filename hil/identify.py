@@ -1,0 +1,177 @@
+"""Identification: the arm's parameters from a logged run, on the regressor the adaptive
+laws use (``hil identify LOG``).
+
+With the logged q, q' and the torque, the rigid-body model is linear in its parameters:
+
+    tau = H(q) q'' + C(q, q') q' + g(q) [+ D q' + F_c tanh(q' / v)] = Y(q, q', q'') a
+
+(:meth:`arm_model.ArmModel.regressor` with q_r' = q', q_r'' = q''; ``friction`` adds
+the viscous columns D and the Coulomb columns F_c, the plant's own tanh-smoothed form).
+q'' is the derivative of q' after a zero-phase low-pass (a 4th-order Butterworth run
+forward and back, ``scipy.signal.filtfilt``, cut-off ``cutoff_hz``); the same filter
+is applied to q, q' and the torque, so regressor and torque share its lag (none) and
+its attenuation. The first and last ``edge_s`` of the window are dropped (the filter's
+start-up). The torque is the drivers' reported torque where they report one (varying),
+else the commanded torque after the safety layer; :attr:`Identification.torque_source`
+says which.
+
+The fit is weighted least squares: an ordinary fit first, then each joint's rows
+weighted by 1 / its residual RMS (joints with larger torques do not drown the others).
+Standard errors come from the weighted residual's variance and (Y^T W Y)^-1; the
+condition number is that of Y with unit-norm columns. A regressor whose columns are
+dependent (too short a run, too little excitation) is refused with the parameters
+that cannot be told apart.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.errors import InputError
+
+
+class IdentificationError(InputError):
+    """The log cannot identify the arm (too short, too little excitation, no torque); one line."""
+
+
+@dataclass
+class Identification:
+    names: list[str]
+    estimate: np.ndarray
+    std_error: np.ndarray
+    condition_number: float
+    residual_rms_nm: np.ndarray  # per joint
+    joint_names: list[str]
+    torque_source: str  # "measured" (the drivers' reports) or "commanded"
+    samples: int
+    true: np.ndarray | None = None  # hil.true_parameters, when the log is a simulated run's
+
+    def as_dict(self) -> dict:
+        rows = []
+        for i, name in enumerate(self.names):
+            rel = abs(self.std_error[i] / self.estimate[i]) if self.estimate[i] else None
+            row = {"name": name, "estimate": float(self.estimate[i]), "std_error": float(self.std_error[i]),
+                   "relative_uncertainty": rel}
+            if self.true is not None:
+                row["true"] = float(self.true[i])
+                row["relative_error"] = (abs(self.estimate[i] - self.true[i]) / abs(self.true[i])
+                                         if self.true[i] else None)
+            rows.append(row)
+        return {"parameters": rows, "condition_number": self.condition_number, "torque_source": self.torque_source,
+                "samples": self.samples,
+                "residual_rms_nm": dict(zip(self.joint_names, map(float, self.residual_rms_nm)))}
+
+
+def _lowpass(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
+    from scipy.signal import butter, filtfilt
+
+    b, a = butter(4, cutoff_hz / (0.5 * rate_hz))
+    return filtfilt(b, a, x, axis=0)
+
+
+def identify(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,
+             edge_s: float = 0.5, max_condition: float = 1e6) -> Identification:
+    """The parameters of ``model`` (the log's arm model) from ``log`` (:class:`hil.log_reader.Log`)."""
+    from hil.analysis import parse_window
+
+    js, cmd = log.topics["/joint_state"], log.topics["/command"]
+    t = js["t_s"]
+    lo, hi = parse_window(window)
+    keep = (t >= lo) & (t <= hi)
+    t, q, qd = t[keep], js["position_rad"][keep], js["velocity_rad_s"][keep]
+    measured = js["torque_nm"][keep]
+    if len(t) < 10:
+        raise IdentificationError(f"{log.path}: {len(t)} ticks in the window: too short to identify from")
+    rate = 1.0 / float(np.median(np.diff(t)))
+    if not 0 < cutoff_hz < 0.5 * rate:
+        raise IdentificationError(f"--cutoff-hz {cutoff_hz:g}: must lie between 0 and half the rate ({0.5 * rate:g} Hz)")
+    varies = np.ptp(measured, axis=0) > 0
+    torque, source = (measured, "measured") if varies.all() else (cmd["torque_nm"][keep], "commanded")
+    if not np.ptp(torque, axis=0).any():
+        raise IdentificationError(f"{log.path}: the log has no torque that varies (neither reported nor commanded)")
+    q, qd, torque = (_lowpass(x, cutoff_hz, rate) for x in (q, qd, torque))
+    qdd = np.gradient(qd, t, axis=0)
+    edge = int(round(edge_s * rate))
+    if len(t) <= 2 * edge + model.n * 10:
+        raise IdentificationError(f"{log.path}: {len(t) / rate:.2f} s in the window: too short to identify from "
+                                  f"(the filter's {edge_s:g} s at each end are dropped)")
+    sl = slice(edge, len(t) - edge)
+    names = model.parameter_names(friction) + ([f"Fc{i + 1}" for i in range(model.n)] if friction else [])
+    rows = []
+    for k in range(sl.start, sl.stop):
+        Y = model.regressor(q[k], qd[k], qd[k], qdd[k], friction=friction)
+        if friction:
+            Y = np.hstack([Y, np.diag(np.tanh(qd[k] / model.coulomb_velocity_rad_s))])
+        rows.append(Y)
+    Y = np.stack(rows)  # (samples, n, p)
+    tau = torque[sl]
+    _check_rank(log, Y.reshape(-1, Y.shape[2]), names, max_condition)
+    flat_Y, flat_tau = Y.reshape(-1, Y.shape[2]), tau.reshape(-1)
+    a0 = np.linalg.lstsq(flat_Y, flat_tau, rcond=None)[0]
+    sigma = np.sqrt(np.mean((tau - Y @ a0) ** 2, axis=0))  # per joint
+    w = np.tile(1.0 / np.maximum(sigma, 1e-12), len(tau))
+    Yw, tw = flat_Y * w[:, None], flat_tau * w
+    a = np.linalg.lstsq(Yw, tw, rcond=None)[0]
+    dof = max(1, Yw.shape[0] - Yw.shape[1])
+    s2 = float(np.sum((tw - Yw @ a) ** 2)) / dof
+    cov = s2 * np.linalg.inv(Yw.T @ Yw)
+    residual = np.sqrt(np.mean((tau - Y @ a) ** 2, axis=0))
+    true = _true(log, names, model)
+    return Identification(names, a, np.sqrt(np.diag(cov)), _condition(flat_Y), residual, list(log.joints), source,
+                          len(tau), true)
+
+
+def _condition(Y: np.ndarray) -> float:
+    norms = np.linalg.norm(Y, axis=0)
+    s = np.linalg.svd(Y / np.where(norms > 0, norms, 1.0), compute_uv=False)
+    return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+
+
+def _check_rank(log, Y: np.ndarray, names: list[str], max_condition: float) -> None:
+    """Refuse a regressor whose columns the run cannot tell apart, naming them."""
+    norms = np.linalg.norm(Y, axis=0)
+    dead = [n for n, x in zip(names, norms) if x <= 1e-9 * max(norms.max(), 1e-300)]
+    if dead:
+        raise IdentificationError(f"{log.path}: the run does not excite {', '.join(dead)} (its regressor columns "
+                                  f"are zero): move the joints more, or identify without them")
+    scaled = Y / norms
+    _, s, vt = np.linalg.svd(scaled, full_matrices=False)
+    if s[-1] == 0 or s[0] / s[-1] > max_condition:
+        mixed = [n for n, v in zip(names, vt[-1]) if abs(v) > 0.1]
+        raise IdentificationError(f"{log.path}: the regressor's condition number is "
+                                  f"{s[0] / s[-1] if s[-1] else float('inf'):.3g} (limit {max_condition:g}): "
+                                  f"{', '.join(mixed)} cannot be told apart in this run; excite it more")
+
+
+def _true(log, names: list[str], model) -> np.ndarray | None:
+    """The simulated arm's own parameters (``hil.true_parameters``; the Coulomb levels from
+    the model the plant was built from), or None for a log of real hardware."""
+    from hil.log_reader import metadata_value
+
+    meta = log.metadata.get("hil.true_parameters")
+    if not meta:
+        return None
+    try:
+        known = dict(zip(metadata_value(meta["names"]), metadata_value(meta["a"])))
+    except (KeyError, TypeError, ValueError):
+        return None
+    known |= {f"Fc{i + 1}": float(c) for i, c in enumerate(model.coulomb)}
+    return np.array([known.get(n, np.nan) for n in names], dtype=float)
+
+
+def format_identification(r: Identification) -> str:
+    lines = [f"{'parameter':>10} {'estimate':>13} {'std error':>11} {'rel. unc.':>9}"
+             + (f" {'true':>13} {'error':>8}" if r.true is not None else "")]
+    d = r.as_dict()
+    for row in d["parameters"]:
+        rel = f"{100 * row['relative_uncertainty']:8.3f}%" if row["relative_uncertainty"] is not None else "        -"
+        line = f"{row['name']:>10} {row['estimate']:13.6g} {row['std_error']:11.3g} {rel}"
+        if r.true is not None:
+            true = row["true"]
+            err = f"{100 * row['relative_error']:7.3f}%" if row.get("relative_error") is not None else "       -"
+            line += f" {true:13.6g} {err}" if true == true else f" {'-':>13} {'-':>8}"
+        lines.append(line)
+    lines.append(f"condition number {r.condition_number:.3g}; {r.samples} samples; torque: {r.torque_source}")
+    lines.append("residual torque RMS [N·m]  " + "  ".join(f"{k} {v:.4g}" for k, v in d["residual_rms_nm"].items()))
+    return "\n".join(lines)
