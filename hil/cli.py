@@ -279,7 +279,26 @@ def cmd_identify(args) -> int:
     except ConfigError as e:
         raise LogError(f"{args.log}: its stored config does not build the arm model: {e}") from None
     result = identify(log, model, args.window, args.cutoff_hz, args.friction)
-    print(json.dumps(result.as_dict(), indent=2) if args.json else format_identification(result))
+    out = result.as_dict()
+    if args.validate:
+        from hil.identify import validate
+
+        out["validation"] = validate(result, read_log(args.validate), model, None, args.cutoff_hz)
+    if args.write_config:
+        from hil.identify import write_config
+
+        if not args.out:
+            raise ConfigError("--write-config needs --out NEW.toml")
+        out["wrote"] = {"config": args.out, "a_hat0": write_config(result, args.write_config, args.out)}
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(format_identification(result))
+    if "validation" in out:
+        print(f"validation on {args.validate}: NRMSE " + "  ".join(f"{k} {v:.3f}" for k, v in
+                                                                   out["validation"]["nrmse"].items()))
+    if "wrote" in out:
+        print(f"a_hat0 ({', '.join(out['wrote']['a_hat0'])}) -> {args.out}")
     return 0
 
 
@@ -516,6 +535,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--window", help="A:B seconds of run time to use (default: all)")
     i.add_argument("--friction", action="store_true", help="also identify viscous and Coulomb friction per joint")
     i.add_argument("--cutoff-hz", type=float, default=5.0, help="the zero-phase low-pass before q'' (default 5 Hz)")
+    i.add_argument("--validate", metavar="OTHER_LOG", help="predict a second run's torques: NRMSE per joint")
+    i.add_argument("--write-config", metavar="CONFIG", help="write CONFIG with [controller] a_hat0 from the estimate")
+    i.add_argument("--out", help="where --write-config writes")
     i.add_argument("--json", action="store_true", help="print one JSON object")
     i.set_defaults(func=cmd_identify)
     x = sub.add_parser("excite", help="choose a fourier trajectory that excites the arm for hil identify")

@@ -70,9 +70,10 @@ def _lowpass(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
     return filtfilt(b, a, x, axis=0)
 
 
-def identify(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,
-             edge_s: float = 0.5, max_condition: float = 1e6) -> Identification:
-    """The parameters of ``model`` (the log's arm model) from ``log`` (:class:`hil.log_reader.Log`)."""
+def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,
+                         edge_s: float = 0.5):
+    """(Y (samples, n, p), tau (samples, n), torque source, parameter names) of a log, as
+    the fit uses them: filtered, q'' differentiated, the filter's ends dropped."""
     from hil.analysis import parse_window
 
     js, cmd = log.topics["/joint_state"], log.topics["/command"]
@@ -90,24 +91,28 @@ def identify(log, model, window: str | None = None, cutoff_hz: float = 5.0, fric
     torque, source = (measured, "measured") if varies.all() else (cmd["torque_nm"][keep], "commanded")
     if not np.ptp(torque, axis=0).any():
         raise IdentificationError(f"{log.path}: the log has no torque that varies (neither reported nor commanded)")
-    q, qd, torque = (_lowpass(x, cutoff_hz, rate) for x in (q, qd, torque))
-    qdd = np.gradient(qd, t, axis=0)
     edge = int(round(edge_s * rate))
     if len(t) <= 2 * edge + model.n * 10:
         raise IdentificationError(f"{log.path}: {len(t) / rate:.2f} s in the window: too short to identify from "
                                   f"(the filter's {edge_s:g} s at each end are dropped)")
-    sl = slice(edge, len(t) - edge)
+    q, qd, torque = (_lowpass(x, cutoff_hz, rate) for x in (q, qd, torque))
+    qdd = np.gradient(qd, t, axis=0)
     names = model.parameter_names(friction) + ([f"Fc{i + 1}" for i in range(model.n)] if friction else [])
     rows = []
-    for k in range(sl.start, sl.stop):
+    for k in range(edge, len(t) - edge):
         Y = model.regressor(q[k], qd[k], qd[k], qdd[k], friction=friction)
         if friction:
             Y = np.hstack([Y, np.diag(np.tanh(qd[k] / model.coulomb_velocity_rad_s))])
         rows.append(Y)
-    Y = np.stack(rows)  # (samples, n, p)
-    tau = torque[sl]
-    _check_rank(log, Y.reshape(-1, Y.shape[2]), names, max_condition)
+    return np.stack(rows), torque[edge:len(t) - edge], source, names
+
+
+def identify(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,
+             edge_s: float = 0.5, max_condition: float = 1e6) -> Identification:
+    """The parameters of ``model`` (the log's arm model) from ``log`` (:class:`hil.log_reader.Log`)."""
+    Y, tau, source, names = regressor_and_torque(log, model, window, cutoff_hz, friction, edge_s)
     flat_Y, flat_tau = Y.reshape(-1, Y.shape[2]), tau.reshape(-1)
+    _check_rank(log, flat_Y, names, max_condition)
     a0 = np.linalg.lstsq(flat_Y, flat_tau, rcond=None)[0]
     sigma = np.sqrt(np.mean((tau - Y @ a0) ** 2, axis=0))  # per joint
     w = np.tile(1.0 / np.maximum(sigma, 1e-12), len(tau))
@@ -117,9 +122,52 @@ def identify(log, model, window: str | None = None, cutoff_hz: float = 5.0, fric
     s2 = float(np.sum((tw - Yw @ a) ** 2)) / dof
     cov = s2 * np.linalg.inv(Yw.T @ Yw)
     residual = np.sqrt(np.mean((tau - Y @ a) ** 2, axis=0))
-    true = _true(log, names, model)
     return Identification(names, a, np.sqrt(np.diag(cov)), _condition(flat_Y), residual, list(log.joints), source,
-                          len(tau), true)
+                          len(tau), _true(log, names, model))
+
+
+def validate(result: Identification, other, model, window: str | None = None, cutoff_hz: float = 5.0) -> dict:
+    """Per joint NRMSE of the torques of ``other`` (a second log) predicted from ``result``:
+    RMS(tau - Y a) / the standard deviation of tau, on the same filtered signals."""
+    friction = "Fc1" in result.names
+    Y, tau, source, names = regressor_and_torque(other, model, window, cutoff_hz, friction)
+    if names != result.names:
+        raise IdentificationError(f"{other.path}: its arm's parameters ({', '.join(names)}) are not the estimate's")
+    err = tau - Y @ result.estimate
+    nrmse = np.sqrt(np.mean(err ** 2, axis=0)) / np.maximum(np.std(tau, axis=0), 1e-12)
+    return {"log": str(other.path), "torque_source": source, "nrmse": dict(zip(other.joints, map(float, nrmse)))}
+
+
+def write_config(result: Identification, config_path, out_path) -> list[str]:
+    """``config_path`` with ``[controller] a_hat0`` set from the estimate (the law's own
+    parameter vector), validated and written to ``out_path``; the names it set."""
+    import tomllib
+    from pathlib import Path
+
+    from hil.config import ConfigError, load_config, parse_config
+    from hil.toml_out import dumps
+
+    config_path, out_path = Path(config_path), Path(out_path)
+    cfg = load_config(config_path)
+    raw = tomllib.loads(config_path.read_text())
+    controller = raw.setdefault("controller", {})
+    names = cfg.model.parameter_names(bool(controller.get("friction", False)))
+    known = dict(zip(result.names, result.estimate))
+    if missing := [n for n in names if n not in known]:
+        raise IdentificationError(f"{config_path}: its law adapts {', '.join(missing)}, which the fit did not "
+                                  f"estimate (identify with --friction)")
+    controller["a_hat0"] = [float(known[n]) for n in names]
+    try:
+        parse_config(raw, config_path)
+    except ConfigError as e:
+        raise IdentificationError(f"{config_path}: controller {cfg.controller_kind!r} does not start from a_hat0 "
+                                  f"({e})") from None
+    text = f"# {config_path.name} with [controller] a_hat0 from hil identify\n" + dumps(raw)
+    try:
+        out_path.write_text(text)
+    except OSError as e:
+        raise IdentificationError(f"--out {out_path}: {e.strerror or e}") from None
+    return names
 
 
 def _condition(Y: np.ndarray) -> float:

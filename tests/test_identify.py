@@ -90,3 +90,25 @@ def test_excite_keeps_the_arm_inside_its_limits_and_beats_a_hand_chosen_series()
     hi = np.array([j.position_max_rad for j in cfg.joints])
     assert ((q >= lo) & (q <= hi)).all() and (np.abs(qd) <= 3.0 + 1e-6).all()
     assert e.max_torque_fraction <= 0.8 + 1e-6 and e.condition_number < 6
+
+
+def test_validation_on_another_run_and_a_config_that_starts_from_the_estimate(excited, tmp_path):
+    """The estimate predicts a different run's torques (the same series at 0.2 Hz), and
+    the main job started from it tracks better in its first second than from zero."""
+    from hil.analysis import analyze
+    from hil.config import load_config
+    from hil.runner import run
+    other = run(load_config(CONFIGS / "two_link_excite.toml", ["loop.duration_s=10", "trajectory.base_frequency_hz=0.2"]),
+                tmp_path / "other.mcap").log_path
+    out = tmp_path / "sim.toml"
+    r = hil("identify", excited, "--friction", "--validate", other, "--write-config", CONFIGS / "two_link_sim.toml",
+            "--out", out, "--json")
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    assert all(v < 0.05 for v in got["validation"]["nrmse"].values()), got["validation"]
+    assert got["wrote"]["a_hat0"] == ["a1", "a2", "a3", "a4", "a5", "a6", "a7", "a8"]
+    first = ["loop.duration_s=1.0"]
+    started = analyze(run(load_config(out, first), tmp_path / "a.mcap").log_path)
+    cold = analyze(run(load_config(CONFIGS / "two_link_sim.toml", first), tmp_path / "b.mcap").log_path)
+    for warm, zero in zip(started["joints"], cold["joints"]):
+        assert warm["rms_error_rad"] < zero["rms_error_rad"], (warm, zero)
