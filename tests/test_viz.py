@@ -91,3 +91,18 @@ def test_a_stopped_runs_log_panel_and_3d_view_in_foxglove_studio(tmp_path):
     assert tf["link2"]["translation"]["x"] == pytest.approx(cfg.model.links[0].length)
     scene = ch["/scene"]["first"]["entities"]
     assert [e["id"] for e in scene] == ["arm", "reference"] and scene[1]["lines"][0]["color"]["a"] < 1
+
+
+def test_a_realtime_run_writing_inline_draws_no_arm(tmp_path):
+    """In the loop's own thread a draw would make a late tick: a realtime run with the
+    inline writer logs no /tf or /scene (its /log still)."""
+    from mcap.reader import make_reader
+
+    from conftest import run_realtime_or_skip
+    from hil.config import load_config
+    cfg = load_config(CONFIGS / "two_link_sim.toml", ["loop.duration_s=0.2", "loop.clock=\"realtime\"",
+                                                     "log.writer=\"inline\"", "loop.floor_s=0"])
+    path = run_realtime_or_skip(cfg, tmp_path / "rt.mcap").log_path
+    with open(path, "rb") as f:
+        topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+    assert "/log" in topics and not {"/tf", "/scene"} & topics
