@@ -238,7 +238,8 @@ class Fourier(Trajectory):
     def parse(cls, t: Table, n: int) -> Fourier:
         f = t.number("base_frequency_hz", min=0.0, strict_min=True)
         a = t.matrix("a", n)
-        b = t.matrix("b", n, np.zeros_like(a).tolist())
+        b = t.matrix("b", n, None)  # none given: all 0
+        b = np.zeros_like(a) if b is None else b
         if b.shape != a.shape:
             raise t.error("b", f"expected {a.shape[1]} coefficients per joint, as a has")
         return cls(t.per_joint("offset_rad", n, 0.0), f, a, b)
