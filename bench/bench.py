@@ -25,6 +25,7 @@ Sections (``--only NAME``, repeatable, runs some of them):
     python bench/bench.py --quick         # 2 s cases, 3 hog runs of 3 s (about 1 min): a check, not figures
     python bench/bench.py --only process  # one section
     python bench/bench.py --docs          # also put the block into docs/performance.md between its bench markers
+                                          # and its summary into README.md between its bench-summary markers
 
 Prints one Markdown block (machine line, a table per section, the targets table) on
 stdout; progress goes to stderr. A case that fails (a safety stop, a missing
@@ -54,6 +55,8 @@ from hil.runner import run
 ROOT = Path(__file__).resolve().parents[1]
 DOCS_PAGE = ROOT / "docs" / "performance.md"  # the page whose figures --docs rewrites
 START, END = "<!-- bench:start -->", "<!-- bench:end -->"
+README = ROOT / "README.md"  # the summary: the machine line, the in-process realtime table, the targets
+README_START, README_END = "<!-- bench-summary:start -->", "<!-- bench-summary:end -->"
 SECTIONS = ("lockstep", "writer", "inprocess", "process", "priority", "hog", "arm6", "analysis")
 SPINS = (("default sleep-then-spin", ()), ("spinning the whole period (`loop.spin_s = 0.001`)", ("loop.spin_s=0.001",)),
          ("spinning, on a CPU of its own (`spin_s = 0.001`, `cpu = 1`)", ("loop.spin_s=0.001", "loop.cpu=1")))
@@ -465,14 +468,27 @@ def report(res: dict) -> tuple[str, list[tuple[str, str, bool | None]]]:
     return "\n".join(lines).rstrip() + "\n", targets
 
 
-def put_in_docs(block: str, page: Path = DOCS_PAGE) -> None:
-    """Replace what ``page`` holds between its bench markers with ``block``."""
+def put_in_docs(block: str, page: Path = DOCS_PAGE, start: str = START, end: str = END) -> None:
+    """Replace what ``page`` holds between its ``start`` and ``end`` markers with ``block``."""
     text = page.read_text()
-    if text.count(START) != 1 or text.count(END) != 1 or text.index(START) > text.index(END):
-        raise SystemExit(f"bench: {page} needs one {START} ... {END} pair")
-    head, rest = text.split(START)
-    _, tail = rest.split(END)
-    page.write_text(f"{head}{START}\n{block}{END}{tail}")
+    if text.count(start) != 1 or text.count(end) != 1 or text.index(start) > text.index(end):
+        raise SystemExit(f"bench: {page} needs one {start} ... {end} pair")
+    head, rest = text.split(start)
+    _, tail = rest.split(end)
+    page.write_text(f"{head}{start}\n{block}{end}{tail}")
+
+
+def readme_summary(block: str) -> str:
+    """What the README shows of the block: the machine line, the in-process realtime
+    table with its machine-floor columns, and the targets."""
+    paragraphs = block.strip().split("\n\n")
+    keep = [p for p in paragraphs if p.startswith("machine:")]
+    for i, p in enumerate(paragraphs):
+        if p.startswith("Realtime 1 kHz, the main job") and not p.startswith("Realtime in-process"):
+            keep += paragraphs[i:i + 2]
+        if p.startswith("Targets:"):
+            keep += paragraphs[i:i + 2]
+    return "\n\n".join(keep) + "\n"
 
 
 def main() -> None:
@@ -491,7 +507,8 @@ def main() -> None:
     print(block, end="")
     if args.docs:
         put_in_docs(block)
-        say(f"bench: {DOCS_PAGE} updated")
+        put_in_docs(readme_summary(block), README, README_START, README_END)
+        say(f"bench: {DOCS_PAGE} and {README} updated")
 
 
 if __name__ == "__main__":
