@@ -241,7 +241,7 @@ def cmd_layout(args) -> int:
 def cmd_sweep(args) -> int:
     """Every point of a sweep, on the chosen engine; the table in --out. Failed points
     are rows (exit 0); a bad sweep is one line (exit 2), before anything runs."""
-    from hil.sweep import Progress, load_sweep, run_campaign
+    from hil.sweep import Progress, failed, load_sweep, run_campaign
     from hil.sweep_engines import engine_for
 
     sweep = load_sweep(args.sweep, args.max_points)
@@ -258,8 +258,7 @@ def cmd_sweep(args) -> int:
         return 130
     finally:
         engine.close()
-    failed = sum(r["stop_reason"] != "completed" or r["error"] is not None for r in rows)
-    print(f"{len(rows)} points ({failed} failed or stopped) -> {out / 'results.csv'}")
+    print(f"{len(rows)} points ({sum(map(failed, rows))} failed or stopped) -> {out / 'results.csv'}")
     if args.plot:
         from hil.plots import plot_sweep
 

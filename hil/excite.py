@@ -63,7 +63,10 @@ def excite(cfg, harmonics: int = 4, base_frequency_hz: float = 0.25, samples: in
            seed: int = 0) -> Excitation:
     from scipy.optimize import minimize
 
+    from hil.identify import parameter_names, regressor_rows
+
     model, n, L = cfg.model, len(cfg.joints), harmonics
+    p = len(parameter_names(model, friction))
     q0 = np.asarray(cfg.plant.q0_rad, dtype=float)
     wl = 2.0 * math.pi * base_frequency_hz * np.arange(1, L + 1)
     t = np.linspace(0.0, 1.0 / base_frequency_hz, samples, endpoint=False)
@@ -73,15 +76,9 @@ def excite(cfg, harmonics: int = 4, base_frequency_hz: float = 0.25, samples: in
                      for j in cfg.joints])
     tmax = torque_fraction * np.array([j.torque_limit_nm for j in cfg.joints])
 
-    def regressor(q, qd, qdd):
-        rows = [model.regressor(q[k], qd[k], qd[k], qdd[k], friction=friction) for k in range(len(q))]
-        if friction:
-            rows = [np.hstack([Y, np.diag(np.tanh(qd[k] / model.coulomb_velocity_rad_s))]) for k, Y in enumerate(rows)]
-        return np.vstack(rows)
-
     def condition(x):
         *_, q, qd, qdd = _series(x, n, L, wl, q0, t)
-        Y = regressor(q, qd, qdd)
+        Y = regressor_rows(model, q, qd, qdd, friction).reshape(-1, p)
         norms = np.linalg.norm(Y, axis=0)
         if (norms <= 1e-12).any():
             return 1e12

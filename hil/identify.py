@@ -70,6 +70,21 @@ def _lowpass(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
     return filtfilt(b, a, x, axis=0)
 
 
+def parameter_names(model, friction: bool) -> list[str]:
+    """The fit's parameters: the model's (with D per joint with ``friction``), then F_c per joint."""
+    return model.parameter_names(friction) + ([f"Fc{i + 1}" for i in range(model.n)] if friction else [])
+
+
+def regressor_rows(model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, friction: bool) -> np.ndarray:
+    """Y (samples, n, p) at each sample of (q, q', q''), with q_r = q; ``friction``: the
+    viscous columns and the Coulomb columns tanh(q' / v) after them."""
+    rows = []
+    for k in range(len(q)):
+        Y = model.regressor(q[k], qd[k], qd[k], qdd[k], friction=friction)
+        rows.append(np.hstack([Y, np.diag(np.tanh(qd[k] / model.coulomb_velocity_rad_s))]) if friction else Y)
+    return np.stack(rows)
+
+
 def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,
                          edge_s: float = 0.5):
     """(Y (samples, n, p), tau (samples, n), torque source, parameter names) of a log, as
@@ -97,14 +112,9 @@ def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float
                                   f"(the filter's {edge_s:g} s at each end are dropped)")
     q, qd, torque = (_lowpass(x, cutoff_hz, rate) for x in (q, qd, torque))
     qdd = np.gradient(qd, t, axis=0)
-    names = model.parameter_names(friction) + ([f"Fc{i + 1}" for i in range(model.n)] if friction else [])
-    rows = []
-    for k in range(edge, len(t) - edge):
-        Y = model.regressor(q[k], qd[k], qd[k], qdd[k], friction=friction)
-        if friction:
-            Y = np.hstack([Y, np.diag(np.tanh(qd[k] / model.coulomb_velocity_rad_s))])
-        rows.append(Y)
-    return np.stack(rows), torque[edge:len(t) - edge], source, names
+    names = parameter_names(model, friction)
+    sl = slice(edge, len(t) - edge)
+    return regressor_rows(model, q[sl], qd[sl], qdd[sl], friction), torque[sl], source, names
 
 
 def identify(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,

@@ -258,8 +258,7 @@ class LiveView:
         self._v1_ch: dict[str, int] = {}
         try:
             self._v1 = _V1Server(host, (port + 1 if port else 0) if v1_port is None else v1_port, name, backlog,
-                                 lambda channel_id: channel_id == self._v1_ch.get("/events") and
-                                 self._replays.append(("v1", None)))
+                                 self._v1_subscribed)
         except LiveViewError:
             self._server.stop()
             for ch in self._ch.values():
@@ -269,6 +268,11 @@ class LiveView:
         self._v1_ch["/events"] = self._v1.add_channel("/events", *EVENTS_SCHEMA, self._metadata)
         self._thread = threading.Thread(target=self._publish_forever, name="live-view", daemon=True)
         self._thread.start()
+
+    def _v1_subscribed(self, channel_id: int) -> None:
+        """The first foxglove.websocket.v1 subscriber of a channel (on its server's loop)."""
+        if channel_id == self._v1_ch.get("/events"):
+            self._replays.append(("v1", None))
 
     @property
     def _metadata(self) -> dict[str, str]:

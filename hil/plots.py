@@ -640,7 +640,9 @@ def sweep_figure(rows: list[dict], axes: list[str], metric: str):
     if not any(metric in r for r in rows):
         names = sorted({k for r in rows for k in r if isinstance(r.get(k), (int, float))})
         raise PlotError(f"--metric {metric}: not a metric of this sweep (e.g. {', '.join(names[:6])}, ...)")
-    failed = [r["stop_reason"] != "completed" or r["error"] is not None for r in rows]
+    from hil.sweep import failed as point_failed
+
+    failed = [point_failed(r) for r in rows]
     key = [orjson.dumps([r.get(a) for a in axes[:2]]) for r in rows]
     cells: dict[bytes, tuple[float, bool]] = {}
     for k, r, bad in zip(key, rows, failed):  # the worst over the other axes
@@ -693,15 +695,17 @@ def scatter_figure(rows: list[dict], axes: list[str], metric: str):
     if not drawn:
         raise PlotError("--plot: no drawn number axis to plot against")
     fig = Figure(figsize=(5.0 * len(drawn), 4.5), layout="constrained")
+    from hil.sweep import failed
+
     labels = _axis_labels([r.get(groups) for r in rows])[0] if groups else [None]
     for i, axis in enumerate(drawn):
         ax = fig.add_subplot(1, len(drawn), i + 1)
         for c, label in enumerate(labels):
             mine = [r for r in rows if groups is None or r.get(groups) == label]
-            ok = [r for r in mine if r["stop_reason"] == "completed" and r["error"] is None and r.get(metric) is not None]
+            ok = [r for r in mine if not failed(r) and r.get(metric) is not None]
             ax.plot([r[axis] for r in ok], [r[metric] for r in ok], "o", color=f"C{c}",
                     label=f"{groups} = {orjson.dumps(label).decode()}" if groups else metric)
-        bad = [r for r in rows if r["stop_reason"] != "completed" or r["error"] is not None]
+        bad = [r for r in rows if failed(r)]
         if bad:
             ax.plot([r[axis] for r in bad], [r.get(metric) if r.get(metric) is not None else np.nan for r in bad],
                     "x", color="#d62728", markersize=10, mew=2, label="failed or stopped")

@@ -340,7 +340,7 @@ def _open_log(stack: contextlib.ExitStack, cfg: Config, path: Path, controller, 
     ``[log] writer = "process"``: a writer process, which also serves the live view;
     "inline": the loop's thread writes (the live view in a thread of its own)."""
     args = (path, cfg.resolved, cfg.joint_names, controller.internals, cfg.log.flush_interval_s)
-    # The arm is drawn by the writer process, or in the loop's thread in lockstep: a draw (0.4-1.3 ms
+    # The arm is drawn by the writer process, or in the loop's thread in lockstep: a draw (0.5-1.4 ms
     # of Python) would cost a realtime loop writing inline a late tick every draw.
     drawn = cfg.log.scene_rate_hz > 0 and (cfg.log.writer == "process" or lockstep)
     scene = ArmScene.of(cfg.model, cfg.trajectory.space, cfg.log.scene_rate_hz) if drawn else None

@@ -244,15 +244,25 @@ def _get(raw: dict, key: str):
     return node
 
 
-def _points(sweep: Sweep, base_raw: dict):
-    # a point is a process of its own already: its log is written in it (the same bytes)
-    fixed = ['log.writer="inline"', *(f"{k}={toml_value(v)}" for k, v in sweep.fixed.items())]
+def fixed_overrides(sweep: Sweep) -> list[str]:
+    """The --set lines every point shares: [set], and the log written in the point's own
+    process (a point is a process of its own already; the same bytes)."""
+    return ['log.writer="inline"', *(f"{k}={toml_value(v)}" for k, v in sweep.fixed.items())]
+
+
+def base_values(sweep: Sweep, base_raw: dict) -> dict:
+    """Each axis's value in the base config (what a relative axis multiplies)."""
     base = {}
     for a in sweep.axes:
         base[a.key] = _get(base_raw, a.key)
         if a.relative and not isinstance(base[a.key], (int, float, list)):
             raise SweepError(f"{sweep.path}: axis {a.key!r}: relative = true needs a number (or a list of them) in "
                              f"the base config, which has {'none' if base[a.key] is None else toml_value(base[a.key])}")
+    return base
+
+
+def _points(sweep: Sweep, base_raw: dict):
+    fixed, base = fixed_overrides(sweep), base_values(sweep, base_raw)
     # a relative axis's column holds its factor; the config gets the factor times the base value
     if sweep.mode == "grid":
         combos = ((i, None, combo) for i, combo in enumerate(itertools.product(*(a.values for a in sweep.axes))))
@@ -320,8 +330,7 @@ def run_point(base: str, overrides: tuple[str, ...], log_path: str, keep: str, w
     except Exception as e:
         row["error"] = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
     row["wall_s"] = time.perf_counter() - t0
-    failed = row["stop_reason"] != "completed" or row["error"] is not None
-    if keep == "all" or (keep == "failed" and failed):
+    if keep == "all" or (keep == "failed" and failed(row)):
         row["log"] = str(path)
     else:
         path.unlink(missing_ok=True)
@@ -341,6 +350,11 @@ def _row(sweep: Sweep, point: Point, result: dict) -> dict:
         fixed = {"stop_reason", "error", "wall_s", "safety_events"}
         metrics = {k: metrics.get(k) for k in (*sweep.metrics, *sorted(fixed - set(sweep.metrics)))}
     return {**row, **metrics, "log": result.get("log")}
+
+
+def failed(row: dict) -> bool:
+    """Whether a point did not complete: it stopped, or something failed around the run."""
+    return row["stop_reason"] != "completed" or row["error"] is not None
 
 
 def failed_row(error: str) -> dict:
@@ -400,7 +414,7 @@ def run_campaign(sweep: Sweep, out: Path, engine, resume: bool = False, progress
                 f.write(orjson.dumps(row, option=orjson.OPT_SERIALIZE_NUMPY) + b"\n")
                 f.flush()
                 if progress is not None:
-                    progress(row["stop_reason"] != "completed" or row["error"] is not None)
+                    progress(failed(row))
     finally:
         rows = sorted((r for r in done.values() if r["digest"] in {p.digest for p in sweep.plan}),
                       key=lambda r: r["point"])

@@ -14,7 +14,7 @@ from pathlib import Path
 import orjson
 
 from hil.errors import InputError
-from hil.sweep import Axis, Point, Sweep, _row, digest_of, write_table
+from hil.sweep import Axis, Point, Sweep, _row, digest_of, failed, fixed_overrides, base_values, write_table
 from hil.toml_out import toml_value
 
 
@@ -49,7 +49,7 @@ def _params(axis: Axis, value):
 def feasible(sweep: Sweep, row: dict) -> bool:
     _, metric, no_safety_stop = sweep.objective
     value = row.get(metric)
-    return (row["stop_reason"] == "completed" and row["error"] is None and value is not None
+    return (not failed(row) and value is not None
             and not (isinstance(value, float) and math.isnan(value))
             and not (no_safety_stop and row.get("safety_events")))
 
@@ -59,7 +59,6 @@ def run_search(sweep: Sweep, out: Path, engine, resume: bool = False, progress=N
     import tomllib
 
     from hil.config import ConfigError, load_config
-    from hil.sweep import _get
 
     optuna = _optuna()
     direction, metric, _ = sweep.objective
@@ -80,9 +79,8 @@ def run_search(sweep: Sweep, out: Path, engine, resume: bool = False, progress=N
                 state=optuna.trial.TrialState.COMPLETE if ok else optuna.trial.TrialState.FAIL))
     elif journal.exists():
         journal.unlink()
-    base_raw = tomllib.loads(sweep.base.read_text())
-    base = {a.key: _get(base_raw, a.key) for a in sweep.axes}
-    fixed = ['log.writer="inline"', *(f"{k}={toml_value(v)}" for k, v in sweep.fixed.items())]
+    base = base_values(sweep, tomllib.loads(sweep.base.read_text()))
+    fixed = fixed_overrides(sweep)
     try:
         with open(journal, "ab") as f:
             while len(rows) < sweep.points:

@@ -6,10 +6,9 @@ a line through the joints; the reference pose as a ghost beside it).
 
 The /events channel (JSON) stays the record that hil's own readers use; ``/log``
 carries the same events for the app. The arm is drawn at most ``rate_hz`` times a
-second of run time (10 by default: enough to follow the arm; a draw costs the log's
-writer process 0.4 ms (2-link) to 1.3 ms (6-DOF) of Python, which in a realtime run
-takes a core from the loop and the plant process in bursts: at 30 a second the SLCAN
-plant-process run's overruns went from 1.0 % to 2.4 % in this session's A/B runs).
+second of run time (10 by default: enough to follow the arm; a draw is a burst of
+Python in the log's writer process, which a realtime run on 2 cores feels: see
+docs/performance.md).
 """
 from __future__ import annotations
 
