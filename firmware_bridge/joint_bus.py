@@ -61,9 +61,23 @@ class JointBus(JointLink):
         self._frames: list = [None] * self.n_joints  # command()'s, refilled every tick
         #: when frames are logged: every frame sent and received, as :func:`frame_record` tuples
         self.recorder: list | None = None
+        # An interface that writes several frames in one system call (slcan_buffered's send_many).
+        self._send_many = getattr(bus, "send_many", None)
 
     def _send(self, msgs: Sequence[can.Message]) -> bool:
         """Send every frame; False (and an event) if any was refused or found no room in time."""
+        if self._send_many is not None and len(msgs) > 1:
+            try:
+                self._send_many(msgs, SEND_TIMEOUT_S)
+            except can.CanError as e:
+                self.send_errors += len(msgs)
+                ids = ", ".join(f"{m.arbitration_id:#x}" for m in msgs)
+                self._event(f"send of frames {ids} failed: {str(e).strip() or type(e).__name__}")
+                return False
+            if self.recorder is not None:
+                t = time.time()
+                self.recorder.extend(frame_record(m, False, t) for m in msgs)
+            return True
         ok = True
         for msg in msgs:
             try:

@@ -5,8 +5,11 @@ python-can's :class:`~can.interfaces.slcan.slcanBus` reads its serial port one b
 per ``read(1)`` (a ``select`` and a ``read`` system call each): about 27 calls for a
 standard 8-byte frame. This subclass reads ``in_waiting`` bytes (at least one) per
 call, splits the CR/BEL-terminated lines, keeps a partial line for the next read and
-queues the other complete lines; everything else (opening, bitrates, parsing,
-sending, the port's and ``recv``'s timeouts) is python-can's. Registered with
+queues the other complete lines. :meth:`SlcanBufferedBus.send_many` writes several
+frames in one system call (a tick's commands: one USB transfer to a real adapter,
+one wake-up of whoever reads the other end). Everything else (opening, bitrates,
+parsing, each frame's SLCAN line, the port's and ``recv``'s timeouts) is
+python-can's. Registered with
 python-can as the ``slcan_buffered`` interface (``pyproject.toml``);
 :func:`firmware_bridge.transport.open_can_bus` opens it for ``interface = "slcan"``.
 """
@@ -14,8 +17,10 @@ from __future__ import annotations
 
 import re
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
+import can
 import serial
 from can.exceptions import error_check
 from can.interfaces.slcan import slcanBus
@@ -36,13 +41,37 @@ class SlcanBufferedBus(slcanBus):
 
     def __init__(self, channel: str, *args: Any, **kwargs: Any) -> None:
         self._lines: deque[str] = deque()  # complete lines read but not yet returned
+        self._batch: list[bytes] | None = None  # send_many's lines while it formats them
         super().__init__(channel, *args, **kwargs)
+
+    def send_many(self, msgs: Sequence[can.Message], timeout: float | None = None) -> None:
+        """Send ``msgs`` in order, as ``send`` would each, in one write (and one flush):
+        all of them or, on a write that fails or finds no room within ``timeout``,
+        :class:`can.CanOperationError` (as ``send``) with none known to have gone out whole."""
+        self._batch = []
+        try:
+            for msg in msgs:
+                self.send(msg, timeout)  # python-can's own line for each frame, held by _write
+            data = b"".join(self._batch)
+        finally:
+            self._batch = None
+        with error_check("Could not write to serial device"):
+            self.serialPortOrig.write(data)
+            self.serialPortOrig.flush()
+
+    def _write(self, string: str) -> None:
+        if self._batch is None:
+            super()._write(string)
+        else:
+            self._batch.append(string.encode() + self.LINE_TERMINATOR)
 
     def _read(self, timeout: float | None) -> str | None:
         lines = self._lines
         if lines:
             return lines.popleft()
         port = self.serialPortOrig
+        if timeout == 0 and not port.in_waiting:  # recv(0) on nothing: one ioctl, no read
+            return None
         deadline = serial.Timeout(timeout)
         with error_check("Could not read from serial device"):
             while True:

@@ -1,9 +1,11 @@
 """firmware_bridge.slcan_bus: python-can's slcan reading every waiting byte per call, on real ptys."""
 import os
+import select
 import threading
 import time
 
 import can
+import serial
 import numpy as np
 import pytest
 from can.interfaces.slcan import slcanBus
@@ -123,7 +125,7 @@ def test_a_burst_is_read_in_one_system_call(buffered):
     burst = b"t0118011A2B3C4D5E6F70\rt0128012A2B3C4D5E6F70\r" * 5
     buffered.write(burst)
     assert len(buffered.drain()) == 10
-    assert calls[0] == len(burst) and len(calls) == 2  # the burst, then the empty poll that ends the drain
+    assert calls == [len(burst)]  # the burst; the empty poll that ends the drain reads nothing
 
 
 def test_partial_line_waits_for_its_end_and_timeouts_hold(buffered):
@@ -171,3 +173,58 @@ def test_open_can_bus_opens_slcan_as_the_buffered_reader():
     finally:
         os.close(master)
         os.close(slave)
+
+
+FRAMES = [can.Message(arbitration_id=0x001, data=b"\x7f\xff\x80\x00\x00\x00\x07\xff", is_extended_id=False),
+          can.Message(arbitration_id=0x1ABCDE02, data=b"\x01\x02", is_extended_id=True),
+          can.Message(arbitration_id=0x003, dlc=4, is_remote_frame=True, is_extended_id=False)]
+
+
+def _read_master(master: int, n: int) -> bytes:
+    """``n`` bytes the host wrote (failing, not hanging, if they do not come)."""
+    out = b""
+    deadline = time.monotonic() + 10.0
+    while len(out) < n:
+        assert time.monotonic() < deadline, f"the pty delivered {out!r}, not {n} bytes"
+        if select.select([master], [], [], 0.1)[0]:
+            out += os.read(master, 4096)
+    return out
+
+
+def test_send_many_writes_python_cans_lines_in_one_system_call(buffered):
+    expected = b"t00187FFF8000000007FF\rT1ABCDE0220102\rr0034\r"
+    one_by_one = Pty(slcanBus)
+    try:
+        for msg in FRAMES:
+            one_by_one.bus.send(msg)
+        assert _read_master(one_by_one.master, len(expected)) == expected  # python-can's own lines
+    finally:
+        one_by_one.close()
+    writes = []
+    write = buffered.port.write
+    buffered.port.write = lambda data: writes.append(bytes(data)) or write(data)
+    buffered.bus.send_many(FRAMES, 0.005)
+    assert writes == [expected]
+    assert _read_master(buffered.master, len(expected)) == expected
+    buffered.bus.send(FRAMES[0])  # a single send after a batch is python-can's own again
+    assert writes[-1] == b"t00187FFF8000000007FF\r"
+
+
+def test_send_many_that_cannot_write_raises_and_the_joint_bus_counts_every_frame(buffered):
+    from firmware_bridge.joint_bus import JointBus
+
+    def refuse(data):
+        raise serial.SerialTimeoutException("Write timeout")
+
+    write, buffered.port.write = buffered.port.write, refuse
+    try:
+        with pytest.raises(can.CanOperationError, match="Could not write to serial device"):
+            buffered.bus.send_many(FRAMES, 0.005)
+        link = JointBus(buffered.bus, [])
+        assert link._send(FRAMES) is False and link.send_errors == 3
+        assert link.take_events() == [("bus_error", "bus can0: send of frames 0x1, 0x1abcde02, 0x3 failed: "
+                                                    "Could not write to serial device")]  # python-can's words
+    finally:
+        buffered.port.write = write
+    buffered.bus.send_many(FRAMES[:2])  # the next tick's batch goes out whole
+    assert _read_master(buffered.master, 37).endswith(b"t00187FFF8000000007FF\rT1ABCDE0220102\r")
