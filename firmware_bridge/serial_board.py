@@ -41,7 +41,8 @@ class HspJoint:
 
     @classmethod
     def parse_params(cls, t) -> HspParams:
-        return HspParams(t.number("t_max", min=0.0, strict_min=True))
+        return HspParams(t.number("t_max", min=0.0, strict_min=True, unit="N·m",
+                                  doc="the board's torque limit for the joint: torque_limit's default and ceiling"))
 
 
 def serial_load(n_joints: int, rate_hz: float, baudrate: int) -> float:

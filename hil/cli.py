@@ -241,6 +241,7 @@ def cmd_layout(args) -> int:
 def cmd_sweep(args) -> int:
     """Every point of a sweep, on the chosen engine; the table in --out. Failed points
     are rows (exit 0); a bad sweep is one line (exit 2), before anything runs."""
+    from hil.stop_signals import StopSignals
     from hil.sweep import Progress, failed, load_sweep, run_campaign
     from hil.sweep_engines import engine_for
 
@@ -249,8 +250,11 @@ def cmd_sweep(args) -> int:
     out = Path(args.out)
     print(f"{len(sweep.plan)} points of {sweep.base.name} ({sweep.mode}) on the {args.engine} engine -> {out}",
           file=sys.stderr, flush=True)
+    signals = StopSignals()  # SIGTERM too (a cluster's job scheduler at its time limit), as Ctrl-C
     try:
-        rows = run_campaign(sweep, out, engine, args.resume, Progress(len(sweep.plan), sys.stderr))
+        with signals:
+            signals.arm()
+            rows = run_campaign(sweep, out, engine, args.resume, Progress(len(sweep.plan), sys.stderr), signals)
     except KeyboardInterrupt:
         engine.close()
         print(f"hil: sweep interrupted; the points that finished are in {out / 'results.csv'} "

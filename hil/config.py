@@ -246,9 +246,11 @@ def parse_config(raw: dict, source: Path, spec: dict | None = None) -> Config:
     """Validate a config's ``raw`` TOML; ``spec`` (optional) collects what the validators
     accept (:class:`hil.table.Table`), for the config reference."""
     root = Table(raw, "", str(source), spec)
-    loop = _loop(root.table("loop", required=True))
+    loop = _loop(root.table("loop", required=True,
+                            doc="the control loop: its rate, length, clock and realtime settings"))
     buses = _buses(root, str(source))
-    joint_tables = root.tables("joints", required=True)
+    joint_tables = root.tables("joints", required=True,
+                               doc="the arm's joints, in the order of every per-joint list: driver, bus, limits, stop")
     if not joint_tables:
         raise root.error("joints", "at least one [[joints]] entry is needed")
     joints = []
@@ -259,13 +261,15 @@ def parse_config(raw: dict, source: Path, spec: dict | None = None) -> Config:
         if names.index(name) != i:
             raise joint_tables[i].error("name", f"duplicate joint name {name!r}")
     n = len(joints)
-    sensor_tables = root.tables("sensors")
+    sensor_tables = root.tables("sensors", doc="sensor nodes on the buses: force sensors for the force laws")
     sensors = [_sensor(t, buses) for t in sensor_tables]
     for bus in buses:
         on_bus = [(t, j) for t, j in zip(joint_tables, joints) if j.bus == bus.name]
         sensors_on_bus = [(t, s) for t, s in zip(sensor_tables, sensors) if s.bus == bus.name]
         bus.link.check(root, bus, loop.rate_hz, on_bus, sensors_on_bus)
-    plant = _plant(root.table("plant", required=True), n, names, source)
+    plant = _plant(root.table("plant", required=True,
+                              doc="the arm: its model (the controllers' nominal one too), simulated or real"),
+                   n, names, source)
     if plant.simulated:
         _check_sim_twins(joint_tables, joints)
         _check_start_state(root, plant, joints)
@@ -277,8 +281,9 @@ def parse_config(raw: dict, source: Path, spec: dict | None = None) -> Config:
     if plant.process and loop.clock != "realtime":
         raise root.error("loop.clock", "a plant process runs in real time: use clock = \"realtime\"")
 
-    ct = root.table("controller", required=True)
-    kind = registered(ct, "kind", CONTROLLERS, "hil.controllers", Controller)
+    ct = root.table("controller", required=True, doc="the control law and its gains")
+    kind = registered(ct, "kind", CONTROLLERS, "hil.controllers", Controller,
+                      doc="the control law, which decides the section's other keys")
     ct.context = kind
     torque_limits = np.array([j.torque_limit_nm for j in joints])
     ctx = ControllerContext(n, loop.period_s, torque_limits, plant.build_model(),
@@ -288,8 +293,9 @@ def parse_config(raw: dict, source: Path, spec: dict | None = None) -> Config:
     _check_soft_dampers(joints, joint_tables, ctx.model, loop.period_s, plant)
     params = CONTROLLERS[kind].parse(ct, ctx)
     ct.done()
-    tt = root.table("trajectory", required=True)
-    tkind = registered(tt, "kind", TRAJECTORIES, "hil.trajectories", Trajectory)
+    tt = root.table("trajectory", required=True, doc="the reference the controller tracks")
+    tkind = registered(tt, "kind", TRAJECTORIES, "hil.trajectories", Trajectory,
+                       doc="the reference's shape and space, which decides the section's other keys")
     tt.context = tkind
     space = TRAJECTORIES[tkind].space
     if space != CONTROLLERS[kind].space:
@@ -299,9 +305,11 @@ def parse_config(raw: dict, source: Path, spec: dict | None = None) -> Config:
         raise tt.error("kind", f"{tkind!r} needs task-space kinematics, which model {plant.model!r} does not have")
     trajectory = TRAJECTORIES[tkind].parse(tt, n if space == "joint" else ctx.model.task_dims)
     tt.done()
-    safety = SafetyConfig.parse(root.table("safety") or root.empty("safety"), n)
-    log = _log(root.table("log") or root.empty("log"), source)
-    faults = _faults(root.tables("faults"), names, plant)
+    safety = SafetyConfig.parse(root.table("safety", doc="what stops a run, and the limits on every torque sent")
+                                or root.empty("safety"), n)
+    log = _log(root.table("log", doc="where and how the run's MCAP log is written") or root.empty("log"), source)
+    faults = _faults(root.tables("faults", doc="faults the simulated plant injects, as a bench misbehaves"),
+                     names, plant)
     root.done()
     return Config(source, loop, plant, buses, joints, sensors, kind, params, ctx, trajectory, safety, log,
                   root.resolved, faults)
@@ -345,12 +353,22 @@ def _check_start_state(root: Table, plant: PlantConfig, joints: list[JointConfig
 
 
 def _loop(t: Table) -> LoopConfig:
-    cfg = LoopConfig(t.number("rate_hz", 1000.0, min=0.0, max=20000.0, strict_min=True),
-                     t.number("duration_s", 10.0, min=0.0, strict_min=True),
-                     t.string("clock", "lockstep", choices=CLOCKS),
-                     t.integer("realtime_priority", 0, min=0, max=99), t.integer("cpu", None, min=0),
-                     t.boolean("mlockall", False), t.number("floor_s", 0.5, min=0.0, max=10.0),
-                     t.number("spin_s", 2e-4, min=0.0, max=1.0))
+    cfg = LoopConfig(t.number("rate_hz", 1000.0, min=0.0, max=20000.0, strict_min=True,
+                              doc="the loop's rate; one tick per period"),
+                     t.number("duration_s", 10.0, min=0.0, strict_min=True,
+                              doc="how long the run lasts (hil run --duration overrides it)"),
+                     t.string("clock", "lockstep", choices=CLOCKS,
+                              doc="lockstep: simulated time, deterministic; realtime: the wall clock (--clock)"),
+                     t.integer("realtime_priority", 0, min=0, max=99,
+                               doc="SCHED_FIFO priority of the loop in realtime runs; 0: normal scheduling"),
+                     t.integer("cpu", None, min=0,
+                               doc="in realtime runs the loop runs on this CPU alone, the log writer on the others"),
+                     t.boolean("mlockall", False,
+                               doc="in realtime runs the loop's memory is locked in RAM (no page faults)"),
+                     t.number("floor_s", 0.5, min=0.0, max=10.0,
+                              doc="how long the machine floor is measured before a realtime run; 0: not at all"),
+                     t.number("spin_s", 2e-4, min=0.0, max=1.0,
+                              doc="when a realtime tick wakes: sleep until this long before its deadline, then spin"))
     if cfg.ticks < 1:
         raise t.error("duration_s", f"shorter than one period at {cfg.rate_hz:g} Hz")
     if cfg.realtime_priority and cfg.spin_s >= cfg.period_s:
@@ -362,12 +380,16 @@ def _loop(t: Table) -> LoopConfig:
 
 
 def _plant(t: Table, n: int, joint_names: list[str], source: Path) -> PlantConfig:
-    model = registered(t, "model", MODELS, "hil.models", ArmModel, extra=("urdf",))
-    simulated = t.boolean("simulated", True)
-    process = t.boolean("process", False)
+    model = registered(t, "model", MODELS, "hil.models", ArmModel, extra=("urdf",),
+                       doc="the arm's dynamics: a closed-form arm built from [[plant.links]], or \"urdf\"")
+    simulated = t.boolean("simulated", True, doc="simulate the arm and its drivers; false: real drivers, "
+                                                 "the model only for the controllers")
+    process = t.boolean("process", False,
+                        doc="the simulated plant runs in its own process behind an SLCAN or HSP pty (realtime only)")
     if process and not simulated:
         raise t.error("process", "only a simulated plant can run as a process")
-    gravity = t.number("gravity", 9.81, min=0.0)
+    gravity = t.number("gravity", 9.81, min=0.0, unit="m/s²",
+                       doc="gravity along -y of the arm's plane (-z for a URDF arm); 0: a horizontal arm")
     links = []
     urdf = None
     if model == "urdf":  # the arm from its URDF: no [[plant.links]]
@@ -378,46 +400,67 @@ def _plant(t: Table, n: int, joint_names: list[str], source: Path) -> PlantConfi
                 raise
             raise t.error("model", "\"urdf\" needs Pinocchio, which is not installed: "
                                    "pip install 'hil-motor-runtime[urdf]'") from None
-        path = Path(t.string("urdf"))
-        axes = t.string("task_axes", "")
+        path = Path(t.string("urdf", doc="the URDF file the arm is read from, relative to the config file"))
+        axes = t.string("task_axes", "", doc="the tip's world coordinates (in x, y, z order) that make the task space; "
+                                            "empty: none")
         if list(axes) != sorted(set(axes)):  # the task coordinates, trajectories and logged axes follow this order
             raise t.error("task_axes", f"give distinct axes in x, y, z order (e.g. \"xz\"), got {axes!r}")
         urdf = UrdfSpec(path if path.is_absolute() else source.parent / path, joint_names,
-                        t.per_joint("viscous", n, None, min=0.0), t.per_joint("coulomb", n, None, min=0.0),
-                        t.string("tip_frame", None), axes)
+                        t.per_joint("viscous", n, None, min=0.0, unit="N·m·s/rad",
+                                    doc="each joint's viscous friction; none: the URDF's <dynamics damping>"),
+                        t.per_joint("coulomb", n, None, min=0.0, unit="N·m",
+                                    doc="each joint's Coulomb friction; none: the URDF's <dynamics friction>"),
+                        t.string("tip_frame", None, doc="the end effector's frame (task space, payload); "
+                                                        "none: tool0, tip, ee_link or end_effector"),
+                        axes)
         link_tables = []
     else:
-        link_tables = t.tables("links", required=True)
+        link_tables = t.tables("links", required=True, doc="the closed-form arm's links, from the base out")
         need = MODELS[model].n
         if len(link_tables) != need:
             raise t.error("links", f"model {model!r} needs {need} [[plant.links]] entries, got {len(link_tables)}")
         if need != n:
             raise t.error("model", f"model {model!r} has {need} joints but {n} [[joints]] are configured")
     for lt in link_tables:
-        length = lt.number("length", min=0.0, strict_min=True)
+        length = lt.number("length", min=0.0, strict_min=True, unit="m",
+                           doc="from the link's joint axis to its tip (the next joint, or where a payload attaches)")
         links.append(Link(
-            mass=lt.number("mass", min=0.0, strict_min=True), length=length,
-            com=lt.number("com", min=0.0),
-            com_angle_rad=math.radians(lt.number("com_angle_deg", 0.0, min=-180.0, max=180.0)),
-            inertia=lt.number("inertia", 0.0, min=0.0), viscous=lt.number("viscous", 0.0, min=0.0),
-            coulomb=lt.number("coulomb", 0.0, min=0.0)))
+            mass=lt.number("mass", min=0.0, strict_min=True, unit="kg", doc="the link's own mass"), length=length,
+            com=lt.number("com", min=0.0, unit="m", doc="how far the link's centre of mass is from its joint axis"),
+            com_angle_rad=math.radians(lt.number("com_angle_deg", 0.0, min=-180.0, max=180.0,
+                                                 doc="the centre of mass's angle off the link axis, "
+                                                     "counter-clockwise positive like q")),
+            inertia=lt.number("inertia", 0.0, min=0.0, unit="kg·m²",
+                              doc="the link's inertia about its centre of mass, normal to the arm's plane"),
+            viscous=lt.number("viscous", 0.0, min=0.0, unit="N·m·s/rad",
+                              doc="viscous friction at the link's joint: a torque D q' against its velocity"),
+            coulomb=lt.number("coulomb", 0.0, min=0.0, unit="N·m",
+                              doc="Coulomb friction at the link's joint: F_c tanh(q'/v) against its motion")))
         lt.done()
     payload = None
-    if (pt := t.table("payload")) is not None:
+    pt = t.table("payload", doc="a point mass that attaches at the arm's tip during the run (and may be released)")
+    if pt is not None:
         from sim_plant.environment import Payload  # the simulator's own sections: loaded only when a config has them
 
         payload = Payload.parse(pt)
-    max_step = t.number("max_step_s", 5e-4, min=1e-6, max=0.01)
+    max_step = t.number("max_step_s", 5e-4, min=1e-6, max=0.01,
+                        doc="the simulated plant's RK4 integrator takes substeps no longer than this")
     walls = []
-    if wall_tables := t.tables("walls"):
+    if wall_tables := t.tables("walls", doc="compliant half-planes the simulated end effector can push against"):
         from sim_plant.environment import Wall
 
         dims = len(urdf.task_axes) if urdf is not None else MODELS[model].task_dims
         walls = [Wall.parse(wt, dims, model) for wt in wall_tables]
     cfg = PlantConfig(model, simulated, process, gravity, links, payload,
-                      t.per_joint("q0_rad", n, 0.0), t.per_joint("qd0_rad_s", n, 0.0), max_step,
-                      t.number("feedback_delay_s", 0.0, min=0.0, max=1.0),
-                      t.number("coulomb_velocity_rad_s", 0.01, min=0.0, strict_min=True), walls, urdf)
+                      t.per_joint("q0_rad", n, 0.0, doc="where the simulated arm's joints start"),
+                      t.per_joint("qd0_rad_s", n, 0.0, doc="how fast the simulated arm's joints move at the start"),
+                      max_step,
+                      t.number("feedback_delay_s", 0.0, min=0.0, max=1.0,
+                               doc="simulated replies carry the state this long before their tick "
+                                   "(a period: real drivers)"),
+                      t.number("coulomb_velocity_rad_s", 0.01, min=0.0, strict_min=True,
+                               doc="the v of Coulomb friction's F_c tanh(q'/v): smoothing for a fixed-step integrator"),
+                      walls, urdf)
     t.done()
     if urdf is not None:
         try:
@@ -455,8 +498,8 @@ def _with_urdf_limits(plant: PlantConfig, joints: list[JointConfig], tables: lis
 
 def _buses(root: Table, source: str) -> list[BusConfig]:
     """``[bus]`` (one bus) or ``[[buses]]`` (several, each with a ``name``)."""
-    many = root.tables("buses")
-    one = root.table("bus")
+    many = root.tables("buses", doc="several buses, each with a name its joints and sensors choose it by")
+    one = root.table("bus", doc="the only bus, where there is one (or give [[buses]])")
     if many and one is not None:
         raise root.error("buses", "give either [bus] or [[buses]], not both")
     if not many:
@@ -474,9 +517,12 @@ def _buses(root: Table, source: str) -> list[BusConfig]:
 
 def _bus(t: Table, key: str) -> BusConfig:
     """A bus's keys, read by its link kind (hil.links), which its interface names."""
-    interface = t.string("interface", "inproc", choices=interfaces())
+    interface = t.string("interface", "inproc", choices=interfaces(),
+                         doc="a python-can interface, \"inproc\" (the in-process plant's bus) "
+                             "or \"hsp\" (a serial board)")
     link = kind_of(interface)
-    name = t.string("name", link.default_bus_name if key == "bus" else None)
+    name = t.string("name", link.default_bus_name if key == "bus" else None,
+                    doc="what joints and sensors name as their bus, and the log's /can/<bus>")
     if name is None:
         raise t.error("name", "missing (required): joints choose their bus by name")
     cfg = link.parse_bus(t, name, interface, key)
@@ -484,41 +530,58 @@ def _bus(t: Table, key: str) -> BusConfig:
     return cfg
 
 
-def _bus_of(t: Table, buses: list[BusConfig]) -> str:
+def _bus_of(t: Table, buses: list[BusConfig], doc: str) -> str:
     names = [b.name for b in buses]
-    name = t.string("bus", names[0] if len(names) == 1 else None, choices=names)
+    name = t.string("bus", names[0] if len(names) == 1 else None, choices=names, doc=doc)
     if name is None:
         raise t.error("bus", f"missing: there are several buses ({', '.join(names)}); name one")
     return name
 
 
 def _joint(t: Table, buses: list[BusConfig], before: list[JointConfig]) -> JointConfig:
-    name = t.string("name")
-    bus = _bus_of(t, buses)
+    name = t.string("name", doc="names the joint in the log, [[faults]] and --joint; on a URDF arm, its URDF joint")
+    bus = _bus_of(t, buses, "the bus (by name) the joint's driver is on; needed only with several buses")
     link_bus = next(b for b in buses if b.name == bus)
     protocol, cls, can_id = link_bus.link.parse_joint(t, link_bus, sum(j.bus == bus for j in before))
     t.context = protocol  # the protocol's own keys (the reference lists them under it)
     params = cls.parse_params(t)
     t.context = None
-    torque_limit = t.number("torque_limit", params.t_max, min=0.0, strict_min=True)
+    torque_limit = t.number("torque_limit", params.t_max, min=0.0, strict_min=True, unit="N·m",
+                            doc="every torque sent is clamped to this; at most the motor's t_max (the default)")
     if torque_limit > params.t_max:
         raise t.error("torque_limit", f"{torque_limit:g} N·m exceeds the motor's t_max of {params.t_max:g} N·m")
-    q_min, q_max = _or(t.number("position_min_rad", None), -math.inf), _or(t.number("position_max_rad", None), math.inf)
+    q_min = _or(t.number("position_min_rad", None,
+                         doc="hard limit: below it the run stops; none: the URDF's, or no limit"), -math.inf)
+    q_max = _or(t.number("position_max_rad", None,
+                         doc="hard limit: above it the run stops; none: the URDF's, or no limit"), math.inf)
     if not q_min < q_max:
         raise t.error("position_max_rad", f"must be above position_min_rad ({q_min:g})")
-    s_min, s_max = _or(t.number("soft_min_rad", None), q_min), _or(t.number("soft_max_rad", None), q_max)  # default: no zone
+    s_min = _or(t.number("soft_min_rad", None, doc="below it, torque pushing further down is removed and the joint "
+                                                   "braked; none: hard limit"), q_min)  # default: no zone
+    s_max = _or(t.number("soft_max_rad", None, doc="above it, torque pushing further up is removed and the joint "
+                                                   "braked; none: hard limit"), q_max)
     if not q_min <= s_min < s_max <= q_max:
         bad = "soft_min_rad" if not q_min <= s_min < s_max else "soft_max_rad"
         raise t.error(bad, f"soft limits [{s_min:g}, {s_max:g}] must lie inside the hard ones [{q_min:g}, {q_max:g}]")
-    stop = t.string("stop", "zero_torque", choices=STOP_ACTIONS)
-    k_position, k_velocity = t.number("soft_k_position", 0.0, min=0.0), t.number("soft_k_velocity", 0.0, min=0.0)
+    stop = t.string("stop", "zero_torque", choices=STOP_ACTIONS,
+                    doc="what the safe stop does first: zero torque, or the driver damps the joint itself")
+    k_position = t.number("soft_k_position", 0.0, min=0.0, unit="1/s",
+                          doc="spring-damper soft limits: the joint nears a limit at most this times its distance")
+    k_velocity = t.number("soft_k_velocity", 0.0, min=0.0, unit="N·m·s/rad",
+                          doc="spring-damper soft limits: the damping gain bounding torque by the allowed velocity")
     if (k_position > 0) != (k_velocity > 0):
         raise t.error("soft_k_velocity" if k_position > 0 else "soft_k_position",
                       "soft_k_position and soft_k_velocity go together (both > 0, or neither)")
     cfg = JointConfig(name, bus, can_id, protocol, params, torque_limit,
-                      t.number("command_timeout_s", 0.1, min=0.0), q_min, q_max, s_min, s_max,
-                      _or(t.number("velocity_max_rad_s", None, min=0.0, strict_min=True), math.inf), stop,
-                      t.number("stop_damping_nm_s_rad", 1.0 if stop == "damping" else 0.0, min=0.0),
+                      t.number("command_timeout_s", 0.1, min=0.0,
+                               doc="the driver's watchdog: no command this long drops its torque (simulated drivers); "
+                                   "0: never"),
+                      q_min, q_max, s_min, s_max,
+                      _or(t.number("velocity_max_rad_s", None, min=0.0, strict_min=True,
+                                   doc="faster than this stops the run; none: the URDF's, or no limit"), math.inf),
+                      stop,
+                      t.number("stop_damping_nm_s_rad", 1.0 if stop == "damping" else 0.0, min=0.0,
+                               doc="the driver's own damping gain during a stop = \"damping\" (then 1.0 unless given)"),
                       k_position, k_velocity)
     t.done()
     return cfg
@@ -547,12 +610,16 @@ def _or(value, default):
 
 
 def _sensor(t: Table, buses: list[BusConfig]) -> SensorConfig:
-    name = t.string("name")
-    bus = _bus_of(t, buses)
-    can_id = t.integer("can_id", min=1, max=0x7FF)
-    cfg = SensorConfig(name, bus, t.string("kind", choices=("force",)), can_id,
-                       t.integer("reply_id", min(0x7FF, 0x100 + can_id), min=0, max=0x7FF),
-                       t.number("counts_per_n", 100.0, min=0.0, strict_min=True))
+    name = t.string("name", doc="names the sensor in messages")
+    bus = _bus_of(t, buses, "the bus (by name) the sensor node is on; needed only with several buses")
+    can_id = t.integer("can_id", min=1, max=0x7FF, doc="the CAN ID the host sends the node its request frame on")
+    cfg = SensorConfig(name, bus,
+                       t.string("kind", choices=("force",), doc="the kind of node: \"force\", a 3-axis force sensor"),
+                       can_id,
+                       t.integer("reply_id", min(0x7FF, 0x100 + can_id), min=0, max=0x7FF,
+                                 doc="the CAN ID the node answers on with its reading"),
+                       t.number("counts_per_n", 100.0, min=0.0, strict_min=True,
+                                doc="the scale of the reading's int16 counts"))
     t.done()
     return cfg
 
@@ -567,10 +634,17 @@ def _faults(tables: list[Table], joint_names: list[str], plant: PlantConfig) -> 
 
 
 def _log(t: Table, source: Path) -> LogConfig:
-    path = t.string("path", None)
-    cfg = LogConfig(Path(path) if path else None, t.number("flush_interval_s", 0.5, min=0.01, max=1.0),
-                    t.string("writer", "process", choices=("process", "inline")),
-                    t.string("on_write_error", "stop", choices=("stop", "continue")),
-                    t.number("scene_rate_hz", 10.0, min=0.0, max=1000.0), t.boolean("can_frames", False))
+    path = t.string("path", None, doc="the MCAP file; none: runs/<config>-<start time>.mcap, never overwriting")
+    cfg = LogConfig(Path(path) if path else None,
+                    t.number("flush_interval_s", 0.5, min=0.01, max=1.0,
+                             doc="at most this much of the log is lost if the process is killed"),
+                    t.string("writer", "process", choices=("process", "inline"),
+                             doc="\"process\": a writer process fed by a shared-memory ring; "
+                                 "\"inline\": the loop's thread"),
+                    t.string("on_write_error", "stop", choices=("stop", "continue"),
+                             doc="after a failed write (a full disk): stop the run safely, or continue unlogged"),
+                    t.number("scene_rate_hz", 10.0, min=0.0, max=1000.0,
+                             doc="how often /tf and /scene (the arm in Foxglove's 3D panel) are logged; 0: never"),
+                    t.boolean("can_frames", False, doc="every CAN frame each bus sent and received goes on /can/<bus>"))
     t.done()
     return cfg

@@ -67,9 +67,12 @@ def collect(configs: list[tuple[Path, list[str]]]) -> dict:
     return spec
 
 
-def _unit(path: str) -> str:
+def _unit(path: str, entry: dict) -> str:
+    """The reader's ``unit`` (``"-"``: none, whatever the name ends in), else the one the key's name ends in."""
+    if entry["unit"] == "-":
+        return ""
     name = path.rsplit(".", 1)[-1]
-    return next((unit for suffix, unit in UNITS if name.endswith(suffix)), "")
+    return entry["unit"] or next((unit for suffix, unit in UNITS if name.endswith(suffix)), "")
 
 
 def _number(x) -> str:
@@ -100,12 +103,13 @@ def _default(entry: dict) -> str:
 
 def format_reference(spec: dict) -> str:
     """The reference as Markdown: one row per key, grouped by section, in the order read."""
-    rows = ["| key | for | type | default | accepts | unit |", "|---|---|---|---|---|---|"]
+    rows = ["| key | for | meaning | type | default | accepts | unit |", "|---|---|---|---|---|---|---|"]
     for (path, context), entry in spec.items():
         if entry["type"] in ("table", "array of tables"):
             continue
-        rows.append(f"| `{path}` | {context or ''} | {entry['type']} | {_default(entry)} | {_range(entry)} | "
-                    f"{_unit(path)} |")
+        meaning = entry["doc"].replace("|", "\\|")
+        rows.append(f"| `{path}` | {context or ''} | {meaning} | {entry['type']} | "
+                    f"{_default(entry)} | {_range(entry)} | {_unit(path, entry)} |")
     return "\n".join(rows)
 
 

@@ -50,10 +50,12 @@ def load_plugin(group: str, name: str, base: type) -> type | None:
 
 
 def registered(t: Table, key: str, registry: dict, group: str, base: type, default=REQUIRED,
-               extra: tuple[str, ...] = ()) -> str:
+               extra: tuple[str, ...] = (), *, doc: str) -> str:
     """``t[key]``, a name in ``registry`` (or ``extra``) or of an installed plugin of
-    ``group``, which is then loaded into ``registry``. Raises ``t.error(key, ...)``."""
-    name = t.string(key, default, choices={*registry, *extra, *plugin_names(group)})
+    ``group``, which is then loaded into ``registry``. Raises ``t.error(key, ...)``.
+    ``doc``: the key's meaning, for the config reference."""
+    name = t.string(key, default, choices={*registry, *extra, *plugin_names(group)},
+                    doc=doc)
     if name not in registry and name not in extra:
         try:
             registry[name] = load_plugin(group, name, base)

@@ -7,7 +7,6 @@ import contextlib
 import gc
 import itertools
 import os
-import signal
 import sys
 import threading
 import time
@@ -28,6 +27,7 @@ from hil.viz import ArmScene
 from hil.log_writer import RingLog
 from hil.loop import LoopResult, run_loop
 from hil.safety import SafetyLayer, SafetyLimits
+from hil.stop_signals import StopSignals
 
 
 class RunError(RunStopped):
@@ -150,7 +150,7 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         with _realtime_process(cfg.loop, None):
             floor = measure_floor(cfg.loop.floor_s, period, cfg.loop.spin_s)
     log_path = claim_log_path(cfg, out, force)
-    signals = _StopSignals()
+    signals = StopSignals()
     with contextlib.ExitStack() as stack:
         stack.push(signals)  # the very last: signals during the stop are obeyed once it is complete
         signals.arm()
@@ -462,39 +462,3 @@ def _set_fifo_priority(priority: int) -> None:
     except (OSError, AttributeError) as e:
         raise RunError(f"loop.realtime_priority: cannot run the loop at SCHED_FIFO {priority}: "
                        f"{getattr(e, 'strerror', None) or e} (needs root or an rtprio limit)") from None
-
-
-class _StopSignals:
-    """SIGINT and SIGTERM during a run (main thread only). The first one stops the run
-    like Ctrl-C (KeyboardInterrupt). From then on, and from the moment the loop ends
-    however it ends, further signals are only counted: the stop sequence (zero torque,
-    the drivers' stop actions, the log finished, the ports closed) cannot be cut short.
-    They are obeyed when it is complete: an exit function registered first on the
-    run's stack restores the handlers and, if a signal came during a stop that was
-    not itself an interrupt, raises KeyboardInterrupt then."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self):
-        self.stopping = False
-        self.deferred = 0
-        self._old = None
-
-    def arm(self) -> None:
-        if threading.current_thread() is threading.main_thread():
-            self._old = {s: signal.signal(s, self._handler) for s in self.SIGNALS}
-
-    def _handler(self, signum, frame):
-        if self.stopping:
-            self.deferred += 1
-            return
-        self.stopping = True
-        raise KeyboardInterrupt
-
-    def __exit__(self, exc_type, exc, tb) -> bool:
-        if self._old is not None:
-            for s, old in self._old.items():
-                signal.signal(s, old)
-        if self.deferred and exc_type is None:
-            raise KeyboardInterrupt
-        return False

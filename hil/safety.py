@@ -67,16 +67,31 @@ class SafetyConfig:
     @classmethod
     def parse(cls, t: Table, n: int) -> SafetyConfig:
         """Validate ``[safety]`` for ``n`` joints (its defaults are the README's)."""
-        cfg = cls(stale_feedback_s=t.number("stale_feedback_s", 0.02, min=0.0, strict_min=True),
-                  soft_start_s=t.number("soft_start_s", 0.0, min=0.0),
-                  torque_rate_limit_nm_s=t.number("torque_rate_limit_nm_s", None, min=0.0, strict_min=True),
-                  brake_damping_nm_s_rad=t.per_joint("brake_damping_nm_s_rad", n, 1.0, min=0.0),
-                  encoder_jump_rad=t.number("encoder_jump_rad", 0.25, min=0.0, strict_min=True),
-                  encoder_jump_gap_s=t.number("encoder_jump_gap_s", 0.02, min=0.0),
-                  frozen_feedback_ticks=t.integer("frozen_feedback_ticks", 0, min=0),
-                  overrun_limit=t.integer("overrun_limit", 0, min=0),
-                  overrun_grace_s=t.number("overrun_grace_s", 1.0, min=0.0),
-                  stop_duration_s=t.number("stop_duration_s", 0.3, min=0.0, max=5.0))
+        cfg = cls(stale_feedback_s=t.number("stale_feedback_s", 0.02, min=0.0, strict_min=True,
+                                            doc="stop the run when a joint's feedback is older than this"),
+                  soft_start_s=t.number("soft_start_s", 0.0, min=0.0,
+                                        doc="ramp the torque limits in from zero over this time at the start (0: off)"),
+                  torque_rate_limit_nm_s=t.number("torque_rate_limit_nm_s", None, min=0.0, strict_min=True,
+                                                  doc="how fast each joint's torque may change at most (none: off)"),
+                  brake_damping_nm_s_rad=t.per_joint(
+                      "brake_damping_nm_s_rad", n, 1.0, min=0.0,
+                      doc="beyond a soft limit, the damping that brakes a joint still moving outward"),
+                  encoder_jump_rad=t.number(
+                      "encoder_jump_rad", 0.25, min=0.0, strict_min=True,
+                      doc="stop the run when a reading is this far from what the velocity explains"),
+                  encoder_jump_gap_s=t.number(
+                      "encoder_jump_gap_s", 0.02, min=0.0,
+                      doc="after a longer feedback gap, a reading is judged by the velocity limit instead"),
+                  frozen_feedback_ticks=t.integer("frozen_feedback_ticks", 0, min=0,
+                                                  doc="stop the run when feedback stays unchanged this many ticks "
+                                                      "while torque moves (0: off)"),
+                  overrun_limit=t.integer("overrun_limit", 0, min=0,
+                                          doc="stop the run after this many loop overruns (0: off)"),
+                  overrun_grace_s=t.number("overrun_grace_s", 1.0, min=0.0,
+                                           doc="overruns before this run time do not count (start-up)"),
+                  stop_duration_s=t.number("stop_duration_s", 0.3, min=0.0, max=5.0,
+                                           doc="how long joints with stop = \"damping\" are damped before torque "
+                                               "goes off"))
         t.done()
         return cfg
 

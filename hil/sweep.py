@@ -37,6 +37,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import math
+import os
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -381,15 +382,18 @@ class Progress:
                   file=self.stream, flush=True)
 
 
-def run_campaign(sweep: Sweep, out: Path, engine, resume: bool = False, progress=None) -> list[dict]:
+def run_campaign(sweep: Sweep, out: Path, engine, resume: bool = False, progress=None,
+                 signals=None) -> list[dict]:
     """Run every point of ``sweep`` not yet in ``out/points.jsonl`` (with ``resume``) on
     ``engine`` (:class:`hil.sweep_engines.Engine`), appending each result as it comes;
     the table (``results.csv``, ``results.parquet``) is written at the end, and on Ctrl-C
-    (KeyboardInterrupt is raised again once it is)."""
+    (KeyboardInterrupt is raised again once it is). ``signals``
+    (:class:`hil.stop_signals.StopSignals`, armed by the caller): from the moment the
+    table is being written, a signal waits until it is."""
     if sweep.mode == "search":
         from hil.sweep_search import run_search
 
-        return run_search(sweep, out, engine, resume, progress)
+        return run_search(sweep, out, engine, resume, progress, signals)
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     journal = out / "points.jsonl"
@@ -416,6 +420,8 @@ def run_campaign(sweep: Sweep, out: Path, engine, resume: bool = False, progress
                 if progress is not None:
                     progress(failed(row))
     finally:
+        if signals is not None:
+            signals.stopping = True
         rows = sorted((r for r in done.values() if r["digest"] in {p.digest for p in sweep.plan}),
                       key=lambda r: r["point"])
         write_table(rows, out)
@@ -423,19 +429,25 @@ def run_campaign(sweep: Sweep, out: Path, engine, resume: bool = False, progress
 
 
 def write_table(rows: list[dict], out: Path) -> None:
-    """``results.csv`` and (with pyarrow) ``results.parquet``: one row per point."""
+    """``results.csv`` and (with pyarrow) ``results.parquet``: one row per point. Each file
+    is written beside itself and renamed over the old one: a failed write (a full disk)
+    leaves the previous table whole, and ``points.jsonl`` holds every row anyway."""
     import csv
 
     columns = list(dict.fromkeys(k for r in rows for k in r))
     cells = [{k: orjson.dumps(v).decode() if isinstance(v, list) else v for k, v in r.items()} for r in rows]
-    with open(out / "results.csv", "w", newline="") as f:
+    part = out / "results.csv.part"
+    with open(part, "w", newline="") as f:
         w = csv.DictWriter(f, columns)
         w.writeheader()
         w.writerows(cells)
+    os.replace(part, out / "results.csv")
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
     except ImportError:
         return
     table = {c: [r.get(c) for r in cells] for c in columns}
-    pq.write_table(pa.table(table), out / "results.parquet")
+    part = out / "results.parquet.part"
+    pq.write_table(pa.table(table), part)
+    os.replace(part, out / "results.parquet")

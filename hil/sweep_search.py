@@ -54,7 +54,7 @@ def feasible(sweep: Sweep, row: dict) -> bool:
             and not (no_safety_stop and row.get("safety_events")))
 
 
-def run_search(sweep: Sweep, out: Path, engine, resume: bool = False, progress=None) -> list[dict]:
+def run_search(sweep: Sweep, out: Path, engine, resume: bool = False, progress=None, signals=None) -> list[dict]:
     """Run the search's trials on ``engine``; the table as :func:`hil.sweep.run_campaign`'s."""
     import tomllib
 
@@ -111,6 +111,8 @@ def run_search(sweep: Sweep, out: Path, engine, resume: bool = False, progress=N
                     if progress is not None:
                         progress(not ok)
     finally:
+        if signals is not None:
+            signals.stopping = True
         done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
         best = min(done, key=lambda t: t.value if direction == "minimize" else -t.value).number if done else None
         rows.sort(key=lambda r: r["point"])

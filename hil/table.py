@@ -26,7 +26,10 @@ class Table:
 
     ``spec`` (optional, shared with every sub-table): each read also records what the
     validator accepts for its key (the key path with ``[]`` for array indices -> type,
-    default, range, choices), which is what the config reference is generated from."""
+    default, range, choices, and the reader's ``doc``: the key's meaning in one line, and
+    ``unit`` where the key's name does not end in one; ``"-"`` where its ending is not
+    a unit, as ``gamma_m``'s), which is what the config
+    reference (:mod:`hil.config_reference`) is generated from."""
 
     def __init__(self, data: dict, path: str, source: str, spec: dict | None = None):
         self.data, self.path, self.source, self.spec = data, path, source, spec
@@ -37,12 +40,15 @@ class Table:
         self.resolved: dict = {}
 
     def _note(self, key: str, kind: str, default: Any, lo=None, hi=None, strict_min: bool = False,
-              choices=None) -> None:
+              choices=None, doc: str = "", unit: str = "") -> None:
         if self.spec is None:
             return
         path = re.sub(r"\[\d+\]", "[]", self.key(key))
         entry = self.spec.setdefault((path, self.context), {"type": kind, "defaults": set(), "range": None,
-                                                            "choices": set(), "choice_sets": set()})
+                                                            "choices": set(), "choice_sets": set(),
+                                                            "doc": "", "unit": ""})
+        entry["doc"] = entry["doc"] or doc
+        entry["unit"] = entry["unit"] or unit
         entry["defaults"].add("required" if default is REQUIRED else repr(default))
         if lo is not None or hi is not None:
             entry["range"] = (lo, hi, strict_min)
@@ -70,8 +76,8 @@ class Table:
         return self.data[key]
 
     def number(self, key: str, default: Any = REQUIRED, *, min: float | None = None,
-               max: float | None = None, strict_min: bool = False) -> float:
-        self._note(key, "number", default, min, max, strict_min)
+               max: float | None = None, strict_min: bool = False, doc: str = "", unit: str = "") -> float:
+        self._note(key, "number", default, min, max, strict_min, doc=doc, unit=unit)
         v = self._raw(key, default)
         if v is None:
             return v
@@ -79,8 +85,9 @@ class Table:
             raise self.error(key, f"expected a number, got {_type_name(v)}")
         return self._keep(key, self._check_range(key, float(v), min, max, strict_min))
 
-    def integer(self, key: str, default: Any = REQUIRED, *, min: int | None = None, max: int | None = None) -> int:
-        self._note(key, "integer", default, min, max)
+    def integer(self, key: str, default: Any = REQUIRED, *, min: int | None = None, max: int | None = None,
+                doc: str = "", unit: str = "") -> int:
+        self._note(key, "integer", default, min, max, doc=doc, unit=unit)
         v = self._raw(key, default)
         if v is None:
             return v
@@ -88,8 +95,8 @@ class Table:
             raise self.error(key, f"expected an integer, got {_type_name(v)}")
         return self._keep(key, int(self._check_range(key, v, min, max, False)))
 
-    def string(self, key: str, default: Any = REQUIRED, *, choices: Any = None) -> str:
-        self._note(key, "string", default, choices=choices)
+    def string(self, key: str, default: Any = REQUIRED, *, choices: Any = None, doc: str = "") -> str:
+        self._note(key, "string", default, choices=choices, doc=doc)
         v = self._raw(key, default)
         if v is None:
             return v
@@ -99,24 +106,25 @@ class Table:
             raise self.error(key, f"unknown value {v!r}; expected one of {', '.join(sorted(choices))}")
         return self._keep(key, v)
 
-    def string_or_integer(self, key: str, default: Any = REQUIRED) -> str | int:
-        self._note(key, "string or integer", default)
+    def string_or_integer(self, key: str, default: Any = REQUIRED, *, doc: str = "") -> str | int:
+        self._note(key, "string or integer", default, doc=doc)
         v = self._raw(key, default)
         if isinstance(v, bool) or not isinstance(v, (str, int)):
             raise self.error(key, f"expected a string or an integer, got {_type_name(v)}")
         return self._keep(key, v)
 
-    def boolean(self, key: str, default: Any = REQUIRED) -> bool:
-        self._note(key, "boolean", default)
+    def boolean(self, key: str, default: Any = REQUIRED, *, doc: str = "") -> bool:
+        self._note(key, "boolean", default, doc=doc)
         v = self._raw(key, default)
         if not isinstance(v, bool):
             raise self.error(key, f"expected true or false, got {_type_name(v)}")
         return self._keep(key, v)
 
     def per_joint(self, key: str, n: int, default: Any = REQUIRED, *, min: float | None = None,
-                  max: float | None = None, strict_min: bool = False, each: str = "joint") -> np.ndarray:
+                  max: float | None = None, strict_min: bool = False, each: str = "joint", doc: str = "",
+                  unit: str = "") -> np.ndarray:
         """A number for every joint (or every ``each``): an array of ``n`` numbers, or one number for all."""
-        self._note(key, f"number per {each}", default, min, max, strict_min)
+        self._note(key, f"number per {each}", default, min, max, strict_min, doc=doc, unit=unit)
         v = self._raw(key, default)
         if v is None:
             return None
@@ -130,9 +138,10 @@ class Table:
             out.append(self._check_range(key, float(x), min, max, strict_min))
         return self._keep(key, np.array(out * n if not isinstance(v, list) else out, dtype=float))
 
-    def matrix(self, key: str, rows: int, default: Any = REQUIRED, *, each: str = "joint") -> np.ndarray:
+    def matrix(self, key: str, rows: int, default: Any = REQUIRED, *, each: str = "joint", doc: str = "",
+               unit: str = "") -> np.ndarray:
         """``rows`` lists of numbers, all as long (one list per joint): an array (rows, columns)."""
-        self._note(key, f"numbers per {each} (a list each)", default)
+        self._note(key, f"numbers per {each} (a list each)", default, doc=doc, unit=unit)
         v = self._raw(key, default)
         if v is None:
             return None
@@ -144,8 +153,8 @@ class Table:
             raise self.error(key, "expected numbers")
         return self._keep(key, np.array(v, dtype=float))
 
-    def table(self, key: str, required: bool = False) -> Table | None:
-        self._note(key, "table", REQUIRED if required else None)
+    def table(self, key: str, required: bool = False, *, doc: str = "") -> Table | None:
+        self._note(key, "table", REQUIRED if required else None, doc=doc)
         v = self._raw(key, REQUIRED if required else None)
         if v is None:
             return None
@@ -155,8 +164,8 @@ class Table:
         self.resolved[key] = sub.resolved
         return sub
 
-    def tables(self, key: str, required: bool = False) -> list[Table]:
-        self._note(key, "array of tables", REQUIRED if required else [])
+    def tables(self, key: str, required: bool = False, *, doc: str = "") -> list[Table]:
+        self._note(key, "array of tables", REQUIRED if required else [], doc=doc)
         v = self._raw(key, REQUIRED if required else [])
         if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
             raise self.error(key, f"expected an array of tables ([[{self.key(key)}]]), got {_type_name(v)}")

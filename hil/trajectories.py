@@ -47,7 +47,9 @@ class Step(Trajectory):
 
     @classmethod
     def parse(cls, t: Table, n: int) -> Step:
-        return cls(t.per_joint("initial_rad", n, 0.0), t.per_joint("target_rad", n), t.number("at_s", 0.0, min=0.0))
+        return cls(t.per_joint("initial_rad", n, 0.0, doc="the set-point before the step"),
+                   t.per_joint("target_rad", n, doc="the set-point from the step on"),
+                   t.number("at_s", 0.0, min=0.0, doc="the run time the set-point steps to its target"))
 
     def sample(self, t_s: float) -> Reference:
         return Reference(self.target if t_s >= self.at_s else self.initial, self._zero, self._zero)
@@ -60,8 +62,9 @@ class OneMinusCos(Trajectory):
 
     @classmethod
     def parse(cls, t: Table, n: int) -> OneMinusCos:
-        return cls(t.per_joint("offset_rad", n, 0.0), t.per_joint("amplitude_rad", n),
-                   t.per_joint("frequency_hz", n, min=0.0))
+        return cls(t.per_joint("offset_rad", n, 0.0, doc="the position the motion starts from, at rest"),
+                   t.per_joint("amplitude_rad", n, doc="A in q_d = offset + A (1 - cos 2 pi f t): half the swing"),
+                   t.per_joint("frequency_hz", n, min=0.0, doc="how often the swing repeats"))
 
     def sample(self, t_s: float) -> Reference:
         wt = self.w * t_s
@@ -76,8 +79,10 @@ class Sine(Trajectory):
 
     @classmethod
     def parse(cls, t: Table, n: int) -> Sine:
-        return cls(t.per_joint("offset_rad", n, 0.0), t.per_joint("amplitude_rad", n),
-                   t.per_joint("frequency_hz", n, min=0.0), t.per_joint("phase_rad", n, 0.0))
+        return cls(t.per_joint("offset_rad", n, 0.0, doc="the position the joint oscillates about"),
+                   t.per_joint("amplitude_rad", n, doc="the largest deviation from the offset"),
+                   t.per_joint("frequency_hz", n, min=0.0, doc="how often the oscillation repeats"),
+                   t.per_joint("phase_rad", n, 0.0, doc="the sine's argument at time 0"))
 
     def sample(self, t_s: float) -> Reference:
         arg = self.w * t_s + self.phase
@@ -93,8 +98,10 @@ class MinJerk(Trajectory):
 
     @classmethod
     def parse(cls, t: Table, n: int) -> MinJerk:
-        return cls(t.per_joint("start_rad", n, 0.0), t.per_joint("target_rad", n),
-                   t.number("duration_s", min=0.0, strict_min=True), t.number("at_s", 0.0, min=0.0))
+        return cls(t.per_joint("start_rad", n, 0.0, doc="the position the move starts from, held before it"),
+                   t.per_joint("target_rad", n, doc="the position the move ends at, held after it"),
+                   t.number("duration_s", min=0.0, strict_min=True, doc="how long the move takes"),
+                   t.number("at_s", 0.0, min=0.0, doc="the run time the move starts"))
 
     def sample(self, t_s: float) -> Reference:
         tau = min(max((t_s - self.at_s) / self.T, 0.0), 1.0)
@@ -113,7 +120,7 @@ class Point(Trajectory):
 
     @classmethod
     def parse(cls, t: Table, n: int) -> Point:
-        return cls(t.per_joint("target_m", n, each="task axis"))
+        return cls(t.per_joint("target_m", n, each="task axis", doc="the end effector's position, held throughout"))
 
     def sample(self, t_s: float) -> Reference:
         return Reference(self.target, self._zero, self._zero)
@@ -126,8 +133,10 @@ class Line(MinJerk):
 
     @classmethod
     def parse(cls, t: Table, n: int) -> Line:
-        return cls(t.per_joint("start_m", n, each="task axis"), t.per_joint("target_m", n, each="task axis"),
-                   t.number("duration_s", min=0.0, strict_min=True), t.number("at_s", 0.0, min=0.0))
+        return cls(t.per_joint("start_m", n, each="task axis", doc="the segment's start, held before the move"),
+                   t.per_joint("target_m", n, each="task axis", doc="the segment's end, held after the move"),
+                   t.number("duration_s", min=0.0, strict_min=True, doc="how long the move along the segment takes"),
+                   t.number("at_s", 0.0, min=0.0, doc="the run time the move starts"))
 
 
 class Circle(Trajectory):
@@ -149,9 +158,15 @@ class Circle(Trajectory):
             raise t.error("kind", f"a circle needs a planar or spatial task space, this arm has {n} task axes")
         if n == 2 and "plane" in t.data:
             raise t.error("plane", "only for a spatial (3-axis) task space; a planar one's circle lies in its plane")
-        plane = cls.PLANES[t.string("plane", "xy", choices=cls.PLANES)] if n == 3 else (0, 1)
-        return cls(t.per_joint("center_m", n, each="task axis"), t.number("radius_m", min=0.0, strict_min=True),
-                   t.number("frequency_hz", min=0.0), t.number("phase_rad", 0.0), plane)
+        plane = (0, 1)
+        if n == 3:
+            plane = cls.PLANES[t.string("plane", "xy", choices=cls.PLANES,
+                                        doc="the pair of task axes the circle lies in (a spatial task space only)")]
+        return cls(t.per_joint("center_m", n, each="task axis", doc="the point the end effector circles around"),
+                   t.number("radius_m", min=0.0, strict_min=True, doc="the end effector's distance from the center"),
+                   t.number("frequency_hz", min=0.0, doc="how often the end effector goes round"),
+                   t.number("phase_rad", 0.0, doc="the angle on the circle at time 0, from the plane's first axis"),
+                   plane)
 
     def sample(self, t_s: float) -> Reference:
         a = self.w * t_s + self.phase
@@ -181,9 +196,12 @@ class ForceProfile(Trajectory):
 
     @classmethod
     def parse(cls, t: Table, n: int, prefix: str = "") -> ForceProfile:
-        return cls(t.number(f"{prefix}initial_n", 0.0), t.number(f"{prefix}target_n"),
-                   t.number(f"{prefix}ramp_s", 0.5, min=0.0, strict_min=True),
-                   t.number(f"{prefix}amplitude_n", 0.0), t.number(f"{prefix}frequency_hz", 0.0, min=0.0))
+        return cls(t.number(f"{prefix}initial_n", 0.0, doc="the force the ramp starts from"),
+                   t.number(f"{prefix}target_n", doc="the force the ramp ends at, held after it"),
+                   t.number(f"{prefix}ramp_s", 0.5, min=0.0, strict_min=True,
+                            doc="how long the minimum-jerk ramp from the initial to the target force takes"),
+                   t.number(f"{prefix}amplitude_n", 0.0, doc="A of the A (1 - cos 2 pi f t) added to the ramped force"),
+                   t.number(f"{prefix}frequency_hz", 0.0, min=0.0, doc="how often the added oscillation repeats"))
 
     def force(self, t_s: float) -> tuple[float, float, float]:
         s, ds, dds = _min_jerk(t_s / self.T)
@@ -208,7 +226,9 @@ class WallSlide(Trajectory):
 
     @classmethod
     def parse(cls, t: Table, n: int) -> WallSlide:
-        return cls(t.number("start_m", 0.0), t.number("amplitude_m"), t.number("frequency_hz", min=0.0),
+        return cls(t.number("start_m", 0.0, doc="the position along the surface the slide starts from, at rest"),
+                   t.number("amplitude_m", doc="A in s_d = start + A (1 - cos 2 pi f t): half the slide's travel"),
+                   t.number("frequency_hz", min=0.0, doc="how often the slide goes there and back"),
                    ForceProfile.parse(t, 1, prefix="force_"))
 
     def sample(self, t_s: float) -> Reference:
@@ -236,13 +256,15 @@ class Fourier(Trajectory):
 
     @classmethod
     def parse(cls, t: Table, n: int) -> Fourier:
-        f = t.number("base_frequency_hz", min=0.0, strict_min=True)
-        a = t.matrix("a", n)
-        b = t.matrix("b", n, None)  # none given: all 0
+        f = t.number("base_frequency_hz", min=0.0, strict_min=True,
+                     doc="the fundamental of the harmonics; the series repeats once per its period")
+        a = t.matrix("a", n, doc="per joint, each harmonic's cosine coefficient of the velocity", unit="rad/s")
+        b = t.matrix("b", n, None, doc="per joint, each harmonic's sine coefficient of the velocity (none: all 0)",
+                     unit="rad/s")
         b = np.zeros_like(a) if b is None else b
         if b.shape != a.shape:
             raise t.error("b", f"expected {a.shape[1]} coefficients per joint, as a has")
-        return cls(t.per_joint("offset_rad", n, 0.0), f, a, b)
+        return cls(t.per_joint("offset_rad", n, 0.0, doc="the position the excitation oscillates about"), f, a, b)
 
     def sample(self, t_s: float) -> Reference:
         s, c = np.sin(self.wl * t_s), np.cos(self.wl * t_s)

@@ -28,7 +28,10 @@ class Payload:
     def parse(cls, t) -> Payload | None:
         """Validate ``[plant.payload]`` (a :class:`hil.table.Table`); ``mass = 0``: no payload
         (None), so that a sweep over the mass can start from an empty hand."""
-        payload = cls(t.number("mass", min=0.0), t.number("at_s", 0.0, min=0.0), t.number("release_s", None, min=0.0))
+        payload = cls(t.number("mass", min=0.0, unit="kg", doc="the point mass the tip grasps (0: no payload)"),
+                      t.number("at_s", 0.0, min=0.0, doc="the plant time the tip picks the payload up"),
+                      t.number("release_s", None, min=0.0,
+                               doc="the plant time the tip lets the payload go (none: never)"))
         if payload.release_s is not None and payload.release_s <= payload.at_s:
             raise t.error("release_s", f"must be after at_s = {payload.at_s:g} s")
         t.done()
@@ -50,12 +53,18 @@ class Wall:
         ``dims`` task-space coordinates (0: model ``model`` has no kinematics)."""
         if not dims:
             raise t.error("point_m", f"walls need task-space kinematics, which model {model!r} does not have")
-        normal = t.per_joint("normal", dims, each="task axis")
+        normal = t.per_joint("normal", dims, each="task axis",
+                             doc="the direction pointing into the wall (scaled to unit length)")
         if not np.linalg.norm(normal) > 0:
             raise t.error("normal", "must not be the zero vector")
-        wall = cls(t.per_joint("point_m", dims, each="task axis"), normal,
-                   t.number("stiffness_n_m", min=0.0, strict_min=True),
-                   t.number("damping_n_s_m", 0.0, min=0.0), t.number("friction", 0.0, min=0.0))
+        wall = cls(t.per_joint("point_m", dims, each="task axis", doc="a point on the wall's surface"), normal,
+                   t.number("stiffness_n_m", min=0.0, strict_min=True,
+                            doc="k_e: the force the wall pushes back with per depth the tip is in it"),
+                   t.number("damping_n_s_m", 0.0, min=0.0,
+                            doc="b_e: the force the wall adds per speed the tip moves into it"),
+                   t.number("friction", 0.0, min=0.0,
+                            doc="mu: Coulomb friction against sliding along the surface, as a fraction of the normal "
+                                "force"))
         t.done()
         return wall
 

@@ -46,14 +46,17 @@ class Fault:
     @classmethod
     def parse(cls, t, joint_names: list[str], simulated: bool) -> Fault:
         """Validate one ``[[faults]]`` entry (a :class:`hil.table.Table`) as the kind it names."""
-        kind = registered(t, "kind", FAULTS, "hil.faults", Fault)
+        kind = registered(t, "kind", FAULTS, "hil.faults", Fault,
+                          doc="what goes wrong, which decides the fault's value keys")
         fault_cls = FAULTS[kind]
         if not (fault_cls.on_host or simulated):
             raise t.error("kind", f"{kind!r} is injected by the simulated plant; this plant is real "
                                   f"([plant] simulated = false)")
-        joint = t.string("joint", None, choices=joint_names)
-        duration = t.number("duration_s", None, min=0.0, strict_min=True)
-        start = t.number("start_s", min=0.0)
+        joint = t.string("joint", None, choices=joint_names,
+                         doc="the joint the fault acts on (none: every joint; for bus_off, the joint's bus)")
+        duration = t.number("duration_s", None, min=0.0, strict_min=True,
+                            doc="how long the fault lasts (none: to the end of the run)")
+        start = t.number("start_s", min=0.0, doc="the time into the run the fault begins")
         t.context = kind  # the kind's own keys (the config reference lists them under it)
         fault = fault_cls(None if joint is None else joint_names.index(joint), start,
                           math.inf if duration is None else duration, **fault_cls.parse_values(t))
@@ -111,7 +114,8 @@ class DropReplies(Fault):
 
     @classmethod
     def parse_values(cls, t) -> dict:
-        return {"rate": t.number("rate", 1.0, min=0.0, max=1.0)}
+        return {"rate": t.number("rate", 1.0, min=0.0, max=1.0,
+                                 doc="the probability that each reply is dropped while the fault is active")}
 
     def drops(self, rng: np.random.Generator) -> bool:
         return rng.random() < self.rate
@@ -126,7 +130,8 @@ class DelayReplies(Fault):
 
     @classmethod
     def parse_values(cls, t) -> dict:
-        return {"delay_s": t.number("delay_s", min=0.0, strict_min=True)}
+        return {"delay_s": t.number("delay_s", min=0.0, strict_min=True,
+                                    doc="how much later each reply goes out while the fault is active")}
 
     def reply_delay_s(self) -> float:
         return self.delay_s
@@ -142,7 +147,9 @@ class CorruptFrames(Fault):
 
     @classmethod
     def parse_values(cls, t) -> dict:
-        return {"mode": t.string("mode", "garbage", choices=CORRUPT_MODES)}
+        return {"mode": t.string("mode", "garbage", choices=CORRUPT_MODES,
+                                 doc="how replies are corrupted: cut short, sent on a wrong ID (serial: a bit "
+                                     "flipped), or noise")}
 
     def corrupt_can(self, msg: can.Message, rng: np.random.Generator) -> can.Message:
         data = bytes(msg.data)
@@ -182,7 +189,8 @@ class EncoderJump(Fault):
 
     @classmethod
     def parse_values(cls, t) -> dict:
-        return {"jump_rad": t.number("jump_rad")}
+        return {"jump_rad": t.number("jump_rad",
+                                     doc="the offset added to the joint's reported position while the fault is active")}
 
     def encoder(self, joint: int, q: float, qd: float, held: dict) -> tuple[float, float]:
         return q + self.jump_rad, qd
@@ -197,7 +205,9 @@ class DriverFault(Fault):
 
     @classmethod
     def parse_values(cls, t) -> dict:
-        return {"code": t.integer("code", 0, min=0, max=0xFFFFFFFF)}
+        return {"code": t.integer("code", 0, min=0, max=0xFFFFFFFF,
+                                  doc="the driver's own error code it reports as it drops torque (0: its generic "
+                                      "fault)")}
 
     def begin(self, plant) -> None:
         for i, d in enumerate(plant.drivers):
@@ -243,7 +253,8 @@ class SlowController(Fault):
 
     @classmethod
     def parse_values(cls, t) -> dict:
-        return {"extra_s": t.number("extra_s", min=0.0, strict_min=True)}
+        return {"extra_s": t.number("extra_s", min=0.0, strict_min=True,
+                                    doc="how much longer each controller update takes while the fault is active")}
 
     def host_controller(self, controller, period_s: float):
         return _Slowed(controller, self, period_s)

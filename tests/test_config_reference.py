@@ -34,9 +34,13 @@ def test_what_a_validator_checks_is_what_the_reference_says():
     assert spec[("controller.kd", "slotine_li")]["type"] == "number per joint"
     assert spec[("joints[].torque_limit", None)]["defaults"] >= {"25.0", "18.0"}  # the motor's t_max
     lines = reference().splitlines()
-    assert "| `safety.stale_feedback_s` |  | number | `0.02` | > 0 | s |" in lines
-    assert "| `joints[].stop_damping_nm_s_rad` |  | number | `0.0` | ≥ 0 | N·m·s/rad |" in lines
-    assert "| `joints[].bus` |  | string | depends on the config | a name the config gives |  |" in lines
+    assert ("| `safety.stale_feedback_s` |  | stop the run when a joint's feedback is older than this | number | "
+            "`0.02` | > 0 | s |") in lines
+    assert "| `plant.links[].mass` |  | the link's own mass | number | required | > 0 | kg |" in lines  # unit=
+    assert any(line.startswith("| `controller.gamma_m` | mrac | k_M: ") and line.endswith("| > 0 |  |")
+               for line in lines)  # unit="-": no unit, though the name ends in _m
+    assert ("| `joints[].bus` |  | the bus (by name) the joint's driver is on; needed only with several buses | "
+            "string | depends on the config | a name the config gives |  |") in lines
 
 
 def test_hil_config_reference_prints_it():
@@ -45,3 +49,10 @@ def test_hil_config_reference_prints_it():
     assert r.returncode == 0 and r.stdout.strip() == reference()
     r = subprocess.run([sys.executable, "-m", "hil.cli", "config"], capture_output=True, text=True, cwd=ROOT)
     assert (r.returncode, r.stderr) == (2, "hil: config: give the LOG whose config to print (or --reference)\n")
+
+
+def test_every_key_says_what_it_means():
+    spec = collect(shipped_configs())
+    silent = sorted(f"{path} ({context})" if context else path for (path, context), entry in spec.items()
+                    if entry["type"] not in ("table", "array of tables") and not entry["doc"])
+    assert not silent, f"{len(silent)} keys without a meaning (doc= at their reader): {', '.join(silent)}"

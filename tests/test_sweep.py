@@ -209,7 +209,10 @@ def test_the_plot_is_the_table_as_a_heat_map_with_failed_points_marked():
     assert line.get_xdata().tolist() == [0, 1] and line.get_ydata().tolist() == [1.0, 11.0]
 
 
-def test_ctrl_c_stops_the_campaign_with_the_table_written(tmp_path):
+@pytest.mark.parametrize("signum", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_stops_the_campaign_with_the_table_written(tmp_path, signum):
+    """SIGINT (sent to a sweep that inherited it ignored, as a command a script starts with
+    ``&`` does) and SIGTERM (a cluster's job scheduler) both stop it as Ctrl-C does."""
     import signal
     import time
     path = write_sweep(tmp_path, '''mode = "grid"
@@ -221,18 +224,21 @@ linspace = [5.0, 50.0, 40]
 ''')
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "sweep", str(path), "--out", str(out), "--jobs", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     deadline = time.monotonic() + 120
     while not ((out / "points.jsonl").exists() and (out / "points.jsonl").read_text().count("\n") >= 2):
         assert time.monotonic() < deadline and proc.poll() is None, "no point finished"
         time.sleep(0.01)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(getattr(signal, signum))
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "sweep interrupted" in err and "Traceback" not in err
     import pandas as pd
     done = pd.read_csv(out / "results.csv")
-    assert 2 <= len(done) < 40 and (done["stop_reason"] == "completed").all()
+    journal = (out / "points.jsonl").read_text().splitlines()
+    assert 2 <= len(done) == len(journal) < 40 and (done["stop_reason"] == "completed").all()
+    assert not list(out.glob("*.part"))
 
 
 SEARCH = '''mode = "search"

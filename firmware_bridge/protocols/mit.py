@@ -174,24 +174,40 @@ class MitParams:
         return self.limits.t_max
 
 
+#: (meaning, unit) of the range keys, for the config reference
+RANGE_KEYS = {
+    "p_max": ("the frames' position field spans plus and minus this; must match the driver's firmware", "rad"),
+    "v_max": ("the frames' velocity field spans plus and minus this; must match the driver's firmware", "rad/s"),
+    "t_max": ("the frames' torque field spans plus and minus this; torque_limit's default and ceiling", "N·m"),
+    "kp_max": ("the top of the command's kp field; must match the driver's firmware", "N·m/rad"),
+    "kd_max": ("the top of the command's kd field; must match the driver's firmware", "N·m·s/rad"),
+}
+
+
 def parse_mit_params(t) -> MitParams:
-    motor = t.string("motor", None, choices=MOTOR_MODELS)
+    motor = t.string("motor", None, choices=MOTOR_MODELS,
+                     doc="the motor model whose factory ranges p_max, v_max, t_max, kp_max, kd_max default to")
     base = MOTOR_MODELS.get(motor)
     fields = {}
     for key in ("p_max", "v_max", "t_max"):
-        fields[key] = t.number(key, getattr(base, key) if base else None, min=0.0, strict_min=True)
+        doc, unit = RANGE_KEYS[key]
+        fields[key] = t.number(key, getattr(base, key) if base else None, min=0.0, strict_min=True, doc=doc, unit=unit)
         if fields[key] is None:
             raise t.error(key, f"missing: give motor (one of {', '.join(MOTOR_MODELS)}) or p_max, v_max and t_max")
-    fields["kp_max"] = t.number("kp_max", base.kp_max if base else KP_MAX, min=0.0, strict_min=True)
-    fields["kd_max"] = t.number("kd_max", base.kd_max if base else KD_MAX, min=0.0, strict_min=True)
-    master_id = t.integer("master_id", 0, min=0, max=0x7FF)
-    names = t.table("error_names")  # {1 = "motor over-temperature", ...}: the meaning varies with firmware
+    for key, default in (("kp_max", KP_MAX), ("kd_max", KD_MAX)):
+        doc, unit = RANGE_KEYS[key]
+        fields[key] = t.number(key, getattr(base, key) if base else default, min=0.0, strict_min=True,
+                               doc=doc, unit=unit)
+    master_id = t.integer("master_id", 0, min=0, max=0x7FF, doc="the CAN ID the driver's replies arrive on")
+    # {1 = "motor over-temperature", ...}: the meaning varies with firmware
+    names = t.table("error_names", doc="names for the driver's error codes, by code (their meaning varies with "
+                                       "firmware)")
     errors = []
     if names is not None:
         for key in list(names.data):
             if not key.isdigit() or not 1 <= int(key) <= 255:
                 raise names.error(key, "error codes are 1 to 255")
-            errors.append((int(key), names.string(key)))
+            errors.append((int(key), names.string(key, doc="the name a reply with this error code is reported by")))
         names.done()
     return MitParams(MitLimits(**fields), master_id, tuple(errors))
 

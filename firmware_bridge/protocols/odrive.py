@@ -121,9 +121,12 @@ class ODriveDriver(MotorDriver):
 
     @classmethod
     def parse_params(cls, t) -> ODriveParams:
-        return ODriveParams(t.number("t_max", min=0.0, strict_min=True),
-                            t.number("gear_ratio", 1.0, min=0.0, strict_min=True),
-                            t.number("feedback_period_ms", 1.0, min=0.5, max=100.0))
+        return ODriveParams(t.number("t_max", min=0.0, strict_min=True, unit="N·m",
+                                     doc="the largest torque at the joint; commands are clamped to it"),
+                            t.number("gear_ratio", 1.0, min=0.0, strict_min=True,
+                                     doc="motor turns per joint turn, scaling positions, velocities and torques"),
+                            t.number("feedback_period_ms", 1.0, min=0.5, max=100.0,
+                                     doc="the period of the ODrive's cyclic encoder and torque messages, as set on it"))
 
     @classmethod
     def from_params(cls, can_id: int, params: ODriveParams) -> "ODriveDriver":

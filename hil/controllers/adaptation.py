@@ -36,12 +36,19 @@ class RobustAdaptation:
     @staticmethod
     def parse(t: Table, names: list[str]) -> RobustAdaptation:
         each = f"parameter: {', '.join(names)}"
-        a_min = t.per_joint("a_min", len(names), None, each=each)
-        a_max = t.per_joint("a_max", len(names), None, each=each)
+        a_min = t.per_joint("a_min", len(names), None, each=each,
+                            doc="lower end of the box â is projected onto, per parameter (none: unbounded)")
+        a_max = t.per_joint("a_max", len(names), None, each=each,
+                            doc="upper end of the box â is projected onto, per parameter (none: unbounded)")
         if a_min is not None and a_max is not None and np.any(a_min > a_max):
             raise t.error("a_max", "must be >= a_min for every parameter")
-        return RobustAdaptation(a_min, a_max, t.number("sigma", 0.0, min=0.0),
-                                t.number("restart_gain", 10.0, min=1.0), t.number("restart_s", 0.0, min=0.0))
+        return RobustAdaptation(
+            a_min, a_max,
+            t.number("sigma", 0.0, min=0.0, doc="σ: the leak of â toward a_hat0, â' = −P (Yᵀ S + σ (â − â0)) (0: off)"),
+            t.number("restart_gain", 10.0, min=1.0,
+                     doc="factor on the adaptation gain P for restart_s after a payload event"),
+            t.number("restart_s", 0.0, min=0.0,
+                     doc="how long P is boosted after a payload_attach or payload_release (0: never)"))
 
     def project(self, a_hat: np.ndarray) -> np.ndarray:
         if self.a_min is not None:

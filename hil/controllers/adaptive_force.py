@@ -59,10 +59,22 @@ class ForceLaw:
     @staticmethod
     def parse(t: Table, prefix: str = "") -> ForceLawParams:
         pos = dict(min=0.0, strict_min=True)
-        return ForceLawParams(t.number(f"{prefix}lambda", **pos), t.number(f"{prefix}kd", **pos),
-                              t.number(f"{prefix}gamma", **pos), t.number("m_hat0", 0.0, min=0.0),
-                              t.number("stiffness_n_m", **pos), t.number("contact_n", 0.05, min=0.0),
-                              t.number("m_hat_max", 20.0, **pos))
+        return ForceLawParams(
+            t.number(f"{prefix}lambda", **pos, unit="1/s",
+                     doc="λ: the force error's sliding surface slope, S = f̃' + λ f̃ (eq. 33)"),
+            t.number(f"{prefix}kd", **pos, unit="s",
+                     doc="K_D: the gain on S in the normal force command, f = f_e + y m̂ − K_D S (eq. 36)"),
+            # m̂' = −P y S with y [m/s²], S [N/s] and m̂' [kg/s]: P in kg·s²/(N·m) = s⁴/m²
+            t.number(f"{prefix}gamma", **pos, unit="s⁴/m²",
+                     doc="P: the adaptation gain of the mass estimate, m̂' = −P y S (eq. 40)"),
+            t.number("m_hat0", 0.0, min=0.0, unit="kg",
+                     doc="m̂ at the start: the estimated mass the tip presents along the normal"),
+            t.number("stiffness_n_m", **pos,
+                     doc="k_e: the surface's stiffness along the normal, f_e = k_e x (eq. 32)"),
+            t.number("contact_n", 0.05, min=0.0,
+                     doc="m̂ adapts only while the measured normal force f_e is above this"),
+            t.number("m_hat_max", 20.0, **pos, unit="kg",
+                     doc="the largest m̂ may become: m̂ is projected onto [0, m_hat_max]"))
 
     def update(self, f_e: float, f_e_dot: float, f_d: float, f_d_dot: float, f_d_ddot: float, m: float,
                frozen: bool = False):
@@ -81,7 +93,7 @@ class ForceLaw:
 
 
 def unit_normal(t: Table, key: str = "normal") -> np.ndarray:
-    v = t.per_joint(key, 2, each="task axis")
+    v = t.per_joint(key, 2, each="task axis", doc="n: the surface normal, pointing into the surface (any length)")
     norm = float(np.linalg.norm(v))
     if not norm > 0:
         raise t.error(key, "must not be the zero vector")
@@ -116,8 +128,11 @@ class AdaptiveForce(Controller):
     @classmethod
     def parse(cls, t: Table, ctx: ControllerContext) -> AdaptiveForceParams:
         needs_planar_force_sensor(t, ctx, "adaptive_force")
-        return AdaptiveForceParams(ForceLaw.parse(t), unit_normal(t), t.number("hold_kp_n_m", 500.0, min=0.0),
-                                   t.number("hold_kd_n_s_m", 20.0, min=0.0))
+        return AdaptiveForceParams(
+            ForceLaw.parse(t), unit_normal(t),
+            t.number("hold_kp_n_m", 500.0, min=0.0,
+                     doc="K_t: the stiffness holding the tip's tangential position where it began"),
+            t.number("hold_kd_n_s_m", 20.0, min=0.0, doc="B_t: the damping on the tip's tangential velocity"))
 
     def __init__(self, params: AdaptiveForceParams, ctx: ControllerContext):
         self.p = params

@@ -50,8 +50,10 @@ class AdaptiveHybrid(OperationalSpace):
     @classmethod
     def parse(cls, t: Table, ctx: ControllerContext) -> AdaptiveHybridParams:
         needs_planar_force_sensor(t, ctx, "adaptive_hybrid")
-        return AdaptiveHybridParams(OperationalSpace.parse(t, ctx), ForceLaw.parse(t, prefix="force_"),
-                                    unit_normal(t), t.per_joint("origin_m", 2, each="task axis"))
+        return AdaptiveHybridParams(
+            OperationalSpace.parse(t, ctx), ForceLaw.parse(t, prefix="force_"), unit_normal(t),
+            t.per_joint("origin_m", 2, each="task axis",
+                        doc="where s = 0 on the surface, s = (x − origin) · t the tracked position"))
 
     def __init__(self, params: AdaptiveHybridParams, ctx: ControllerContext):
         super().__init__(params.motion, ctx)

@@ -131,32 +131,47 @@ def spr_violation(C_p, C_v, F_p, F_v, inertias, omegas=np.logspace(-3, 5, 400)) 
     return None
 
 
-def _start(t: Table, key: str, names: list[str], from_model) -> np.ndarray:
+def _start(t: Table, key: str, names: list[str], from_model, doc: str, unit: str = "") -> np.ndarray:
     """An estimate's start: "model" (the nominal arm's values), a number for all, or one per entry."""
     if isinstance(t.data.get(key), str):
-        t.string(key, choices=("model",))
+        t.string(key, choices=("model",), doc=doc)
         return from_model()
-    return t.per_joint(key, len(names), 0.0, each=f"entry: {', '.join(names)}") if names else np.zeros(0)
+    return t.per_joint(key, len(names), 0.0, each=f"entry: {', '.join(names)}", doc=doc, unit=unit) \
+        if names else np.zeros(0)
 
 
 class MRAC(Controller):
     internals = ("x_m", "e", "y", "u", "m_hat", "n_hat", "frozen")
+    #: the meanings of the outer loop's gains (u, an acceleration, is the I-PD of eq. 46 here)
+    outer_loop_docs = {
+        "kp": "K_p: the outer loop's gain on x_p, u = K_I ∫(r − x_p) dt − K_p x_p − K_d x_v (eq. 46)",
+        "ki": "K_I: the outer loop's gain on the integrated tracking error ∫(r − x_p) dt (eq. 46)",
+        "kd": "K_d: the outer loop's gain on the measured velocity x_v (eq. 46)",
+    }
 
     @classmethod
     def parse(cls, t: Table, ctx: ControllerContext) -> MRACParams:
         n, model = ctx.n, ctx.model
-        phi = t.string("phi", "paper" if n <= 2 else "regressor", choices=PHI_BASES)
+        phi = t.string("phi", "paper" if n <= 2 else "regressor", choices=PHI_BASES,
+                       doc="Φ: N̂'s basis, the paper's (eq. 51, one or two joints) or the model's regressor")
         if phi == "paper" and n > 2:
             raise t.error("phi", f"the paper's N basis (eq. 51) is for one and two joints; "
                                  f"this arm has {n}: use phi = \"regressor\"")
-        friction = t.boolean("friction", False)
+        friction = t.boolean("friction", False, doc="adds viscous friction D x_v to Φ (phi = \"regressor\" only)")
         if friction and phi != "regressor":
             raise t.error("friction", "D x_v is carried by the regressor basis: set phi = \"regressor\"")
         pos = dict(min=0.0, strict_min=True)
-        K_p, K_I, K_d = t.per_joint("kp", n, **pos), t.per_joint("ki", n, min=0.0), t.per_joint("kd", n, **pos)
-        C_p, C_v = t.per_joint("cp", n, **pos), t.per_joint("cv", n, **pos)
-        F_p, F_v = t.per_joint("fp", n, **pos), t.per_joint("fv", n, **pos)
-        payload_kg = t.number("payload_kg", ctx.payload_kg, min=0.0)
+        outer = cls.outer_loop_docs
+        K_p = t.per_joint("kp", n, **pos, unit="1/s²", doc=outer["kp"])
+        K_I = t.per_joint("ki", n, min=0.0, unit="1/s³", doc=outer["ki"])
+        K_d = t.per_joint("kd", n, **pos, unit="1/s", doc=outer["kd"])
+        C_p = t.per_joint("cp", n, **pos, doc="C_p: the weight of e in the adaptation's error y = C_p e + C_v e'")
+        C_v = t.per_joint("cv", n, **pos, doc="C_v: the weight of e' in y = C_p e + C_v e' (SPR checked at load)")
+        F_p = t.per_joint("fp", n, **pos, unit="N·m/rad",
+                          doc="F_p: the stiffness on e = x_p − x_m, τ = M̂ u + N̂ − F_p e − F_v e' (eq. 46)")
+        F_v = t.per_joint("fv", n, **pos, unit="N·m·s/rad", doc="F_v: the damping on e' (eq. 46)")
+        payload_kg = t.number("payload_kg", ctx.payload_kg, min=0.0,
+                              doc="the tip mass the SPR check covers too (default: [plant.payload] mass)")
         inertias = inertia_samples(model, payload_kg=payload_kg)
         why = spr_violation(C_p, C_v, F_p, F_v, inertias)
         if why is not None:
@@ -165,11 +180,17 @@ class MRAC(Controller):
         m_names = [f"m{i + 1}{j + 1}" for i, j in zip(*iu)]
         cols, names = cls._phi_columns(model, phi, friction)
         n_names = names + (["n12"] if phi == "paper" and n == 2 else [])
-        m_hat0 = _start(t, "m_hat0", m_names, lambda: np.mean(inertia_samples(model), axis=0)[iu])
+        m_hat0 = _start(t, "m_hat0", m_names, lambda: np.mean(inertia_samples(model), axis=0)[iu],
+                        doc="M̂ at the start, its upper triangle row by row, or \"model\" (the nominal H averaged)",
+                        unit="kg·m²")
         n_hat0 = _start(t, "n_hat0", n_names,
-                        lambda: np.r_[model.parameters(friction)[cols], np.zeros(len(n_names) - len(cols))])
-        k_M = t.per_joint("gamma_m", len(m_names), **pos, each=f"entry: {', '.join(m_names)}")
-        k_N = t.per_joint("gamma_n", len(n_names), **pos, each=f"N parameter: {', '.join(n_names)}") \
+                        lambda: np.r_[model.parameters(friction)[cols], np.zeros(len(n_names) - len(cols))],
+                        doc="n̂ at the start, one per N parameter, or \"model\" (the nominal model's values)")
+        k_M = t.per_joint("gamma_m", len(m_names), **pos, each=f"entry: {', '.join(m_names)}",
+                          doc="k_M: the adaptation gain of M̂, m̂_ij' = −k_M (y_i u_j + y_j u_i) (eq. 55-56)",
+                          unit="-")
+        k_N = t.per_joint("gamma_n", len(n_names), **pos, each=f"N parameter: {', '.join(n_names)}",
+                          doc="k_N: the adaptation gain of n̂, n̂' = −k_N Φᵀ y, N̂ = Φ n̂ (eq. 57)", unit="-") \
             if n_names else np.zeros(0)
         return MRACParams(K_p, K_I, K_d, C_p, C_v, F_p, F_v, k_M, k_N, m_hat0, n_hat0, phi, friction, cols)
 

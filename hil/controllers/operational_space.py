@@ -93,22 +93,35 @@ class OperationalSpace(Controller):
         names = ctx.model.parameter_names()
         each = f"parameter: {', '.join(names)}"
         return OperationalSpaceParams(
-            t.per_joint("lambda", dims, min=0.0, strict_min=True, each="task axis"),
-            t.per_joint("kd", dims, min=0.0, strict_min=True, each="task axis"),
-            t.per_joint("gamma", len(names), min=0.0, strict_min=True, each=each),
-            t.per_joint("a_hat0", len(names), 0.0, each=each),
-            t.number("singularity_margin", 0.05, min=0.0, max=0.5, strict_min=True),
-            t.per_joint("hold_kp", ctx.n, 10.0, min=0.0),
-            t.per_joint("hold_kd", ctx.n, 1.0, min=0.0),
-            t.number("resume_distance_m", 0.01, min=0.0, strict_min=True),
+            t.per_joint("lambda", dims, min=0.0, strict_min=True, each="task axis", unit="1/s",
+                        doc="λ: the task-space sliding surface's slope, S = x̃' + λ x̃ (eq. 23)"),
+            t.per_joint("kd", dims, min=0.0, strict_min=True, each="task axis", unit="N·s/m",
+                        doc="K_D: the task-space damping on S, F = y â − K_D S, τ = Jᵀ F (eq. 26, 21)"),
+            t.per_joint("gamma", len(names), min=0.0, strict_min=True, each=each,
+                        doc="P: the adaptation gain (its diagonal), â' = −P yᵀ S (eq. 30)"),
+            t.per_joint("a_hat0", len(names), 0.0, each=each,
+                        doc="â at the start: the initial estimate of the arm model's parameters a"),
+            t.number("singularity_margin", 0.05, min=0.0, max=0.5, strict_min=True,
+                     doc="hold when |det J| (redundant: sqrt(det J Jᵀ)) falls below this fraction of its maximum"),
+            t.per_joint("hold_kp", ctx.n, 10.0, min=0.0, unit="N·m/rad",
+                        doc="K_hold_p: the joint stiffness about where a singularity hold began"),
+            t.per_joint("hold_kd", ctx.n, 1.0, min=0.0, unit="N·m·s/rad",
+                        doc="K_hold_d: the joint damping during a singularity hold"),
+            t.number("resume_distance_m", 0.01, min=0.0, strict_min=True,
+                     doc="a hold ends only once the reference is this close to the held tip (and det J recovers)"),
             RobustAdaptation.parse(t, names),
-            t.per_joint("null_kd", ctx.n, min=0.0, strict_min=True) if redundant else None,
-            t.number("null_lambda", 1.0, min=0.0) if redundant else 0.0,
+            t.per_joint("null_kd", ctx.n, min=0.0, strict_min=True, unit="N·m·s/rad",
+                        doc="K_null: the null-space damping, τ = Y â − Jᵀ K_D S − N K_null N S_q (redundant arm)")
+            if redundant else None,
+            t.number("null_lambda", 1.0, min=0.0, unit="1/s",
+                     doc="λ_null: the posture pull's rate, ν = −λ_null (q − q_rest) (redundant arm)")
+            if redundant else 0.0,
             cls._rest_posture(t, ctx) if redundant else None)
 
     @staticmethod
     def _rest_posture(t: Table, ctx: ControllerContext) -> np.ndarray | None:
-        q_rest = t.per_joint("q_rest_rad", ctx.n, None)
+        q_rest = t.per_joint("q_rest_rad", ctx.n, None,
+                             doc="q_rest: the posture the null space pulls toward (none: the first tick's q)")
         if q_rest is not None:
             lo, hi = ctx.model.position_range()
             bad = np.flatnonzero((q_rest < lo) | (q_rest > hi))

@@ -31,8 +31,12 @@ class PD(Controller):
     @classmethod
     def parse(cls, t: Table, ctx: ControllerContext) -> PDParams:
         n = ctx.n
-        return PDParams(t.per_joint("kp", n, min=0.0), t.per_joint("kd", n, min=0.0),
-                        t.boolean("gravity_compensation", False))
+        return PDParams(t.per_joint("kp", n, min=0.0, unit="N·m/rad",
+                                    doc="K_P: the stiffness on the position error, τ = −K_P q̃ − K_D q̃' (eq. 5)"),
+                        t.per_joint("kd", n, min=0.0, unit="N·m·s/rad",
+                                    doc="K_D: the damping on the velocity error q̃' = q' − q_d' (eq. 5)"),
+                        t.boolean("gravity_compensation", False,
+                                  doc="adds the nominal model's gravity torque g(q) to the PD torque (eq. 5)"))
 
     def __init__(self, params: PDParams, ctx: ControllerContext):
         self.p = params

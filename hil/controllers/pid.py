@@ -39,9 +39,15 @@ class PID(Controller):
     @classmethod
     def parse(cls, t: Table, ctx: ControllerContext) -> PIDParams:
         n = ctx.n
-        i_limit = t.per_joint("i_limit_nm", n, None, min=0.0)
-        return PIDParams(t.per_joint("kp", n, min=0.0), t.per_joint("ki", n, min=0.0),
-                         t.per_joint("kd", n, min=0.0), np.full(n, np.inf) if i_limit is None else i_limit)
+        i_limit = t.per_joint("i_limit_nm", n, None, min=0.0,
+                              doc="bound on the integral term's torque |K_I ∫e dt| (none: unbounded)")
+        return PIDParams(t.per_joint("kp", n, min=0.0, unit="N·m/rad",
+                                     doc="K_P: the gain on the position error e = q_d − q"),
+                         t.per_joint("ki", n, min=0.0, unit="N·m/(rad·s)",
+                                     doc="K_I: the gain on the integrated error ∫e dt (held against windup)"),
+                         t.per_joint("kd", n, min=0.0, unit="N·m·s/rad",
+                                     doc="K_D: the gain on the velocity error q_d' − q'"),
+                         np.full(n, np.inf) if i_limit is None else i_limit)
 
     def __init__(self, params: PIDParams, ctx: ControllerContext):
         self.p = params

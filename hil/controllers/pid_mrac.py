@@ -20,6 +20,13 @@ from hil.signals import JointState, Reference
 
 
 class PIDMRAC(MRAC):
+    #: the outer loop here is a PID on e_r = r − x_p (eq. 43 as u)
+    outer_loop_docs = {
+        "kp": "K_p: the outer PID's gain on e_r = r − x_p, u = K_p e_r + K_I ∫e_r dt + K_d e_r'",
+        "ki": "K_I: the outer PID's gain on the integrated tracking error ∫e_r dt",
+        "kd": "K_d: the outer PID's gain on the velocity error e_r' = r' − x_v",
+    }
+
     def bumpless_integral(self, x_p: np.ndarray, x_v: np.ndarray) -> np.ndarray:
         return np.zeros(self.n)  # the PID acts on r - x_p, which starts at 0 on a trajectory
 

@@ -57,14 +57,19 @@ class SlotineLi(Controller):
 
     @classmethod
     def parse(cls, t: Table, ctx: ControllerContext) -> SlotineLiParams:
-        friction = t.boolean("friction", False)
+        friction = t.boolean("friction", False,
+                             doc="adds viscous friction D q_r' to the regressor, so D is estimated too (eq. 19-20)")
         names = ctx.model.parameter_names(friction)
         each = f"parameter: {', '.join(names)}"
         return SlotineLiParams(
-            t.per_joint("lambda", ctx.n, min=0.0, strict_min=True),
-            t.per_joint("kd", ctx.n, min=0.0, strict_min=True),
-            t.per_joint("gamma", len(names), min=0.0, strict_min=True, each=each),
-            t.per_joint("a_hat0", len(names), 0.0, each=each),
+            t.per_joint("lambda", ctx.n, min=0.0, strict_min=True, unit="1/s",
+                        doc="λ: the sliding surface's slope, S = q̃' + λ q̃ (eq. 10)"),
+            t.per_joint("kd", ctx.n, min=0.0, strict_min=True, unit="N·m·s/rad",
+                        doc="K_D: the damping on S, τ = Y â − K_D S (eq. 13)"),
+            t.per_joint("gamma", len(names), min=0.0, strict_min=True, each=each,
+                        doc="P: the adaptation gain (its diagonal), â' = −P Yᵀ S (eq. 17)"),
+            t.per_joint("a_hat0", len(names), 0.0, each=each,
+                        doc="â at the start: the initial estimate of the arm model's parameters a"),
             friction, RobustAdaptation.parse(t, names))
 
     def __init__(self, params: SlotineLiParams, ctx: ControllerContext):

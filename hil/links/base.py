@@ -6,6 +6,11 @@ from collections.abc import Collection
 from dataclasses import dataclass, field
 
 
+#: the meanings of the bus and joint keys every link kind reads (one entry each in the config reference)
+CHANNEL_DOC = "what the bus opens: the CAN interface's channel, or the serial port on HSP"
+PROTOCOL_DOC = "the protocol the joint's driver speaks, which decides the joint's other keys"
+
+
 @dataclass(frozen=True)
 class BusConfig:
     name: str

@@ -10,7 +10,7 @@ from firmware_bridge.joint_bus import JointBus
 from firmware_bridge.protocols import PROTOCOLS, MotorDriver
 from firmware_bridge.protocols.force_sensor import ForceSensor
 from firmware_bridge.transport import constructor_options, open_can_bus
-from hil.links.base import BusConfig, LinkKind
+from hil.links.base import CHANNEL_DOC, PROTOCOL_DOC, BusConfig, LinkKind
 from hil.plugins import registered
 
 #: a bus table's own keys; any other is an option of its python-can interface's class
@@ -45,14 +45,16 @@ class CanLink(LinkKind):
         return can.VALID_INTERFACES
 
     def parse_bus(self, t, name: str, interface: str, key: str) -> BusConfig:
-        return BusConfig(name, interface, t.string_or_integer("channel", "hil0"),
-                         t.integer("bitrate", 1_000_000, min=10_000, max=8_000_000), key, self,
-                         _options(t, interface))
+        return BusConfig(name, interface, t.string_or_integer("channel", "hil0", doc=CHANNEL_DOC),
+                         t.integer("bitrate", 1_000_000, min=10_000, max=8_000_000, unit="bit/s",
+                                   doc="the CAN bus's bit rate; the loop's bus load is checked against it"),
+                         key, self, _options(t, interface))
 
     def parse_joint(self, t, bus: BusConfig, index_on_bus: int) -> tuple[str, type, int]:
-        protocol = registered(t, "protocol", PROTOCOLS, "hil.protocols", MotorDriver, "mit")
+        protocol = registered(t, "protocol", PROTOCOLS, "hil.protocols", MotorDriver, "mit", doc=PROTOCOL_DOC)
         cls = PROTOCOLS[protocol]
-        can_id = t.integer("can_id", min=0, max=0x7FF)
+        can_id = t.integer("can_id", min=0, max=0x7FF,
+                           doc="the driver's CAN ID, which its commands go to (an ODrive's node ID)")
         lo, hi = cls.can_id_range
         if not lo <= can_id <= hi:
             why = f" ({cls.can_id_range_why})" if cls.can_id_range_why else ""
@@ -122,17 +124,20 @@ def _option(t, key: str):
     list of ``{can_id, can_mask, extended}`` tables."""
     if key == "can_filters":
         filters = []
-        for f in t.tables(key):
-            filters.append({"can_id": f.integer("can_id", min=0, max=0x1FFFFFFF),
-                            "can_mask": f.integer("can_mask", min=0, max=0x1FFFFFFF)})
+        for f in t.tables(key, doc="python-can's receive filters: the adapter passes only frames matching one"):
+            filters.append({"can_id": f.integer("can_id", min=0, max=0x1FFFFFFF,
+                                                doc="the ID a received frame's ID is compared with, under the mask"),
+                            "can_mask": f.integer("can_mask", min=0, max=0x1FFFFFFF,
+                                                  doc="the ID bits that must equal the filter's can_id")})
             if "extended" in f.data:  # absent: standard and extended frames alike
-                filters[-1]["extended"] = f.boolean("extended")
+                filters[-1]["extended"] = f.boolean("extended", doc="match only extended (true) or only standard "
+                                                                    "(false) frames; absent: both")
             f.done()
         return filters
     read = {bool: t.boolean, int: t.integer, float: t.number, str: t.string}.get(type(t.data[key]))
     if read is None:
         raise t.error(key, "expected a boolean, a number or a string (or can_filters' array of tables)")
-    return read(key)
+    return read(key, doc="an option of the python-can interface's class, passed to it as given")
 
 
 def _bus_load(bus: BusConfig, rate_hz: float, joints: list, sensors: list) -> BusLoad:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from firmware_bridge.bus_budget import MAX_LOAD
 from firmware_bridge.serial_board import HspJoint, SerialBoardLink, serial_load
-from hil.links.base import BusConfig, LinkKind
+from hil.links.base import CHANNEL_DOC, PROTOCOL_DOC, BusConfig, LinkKind
 
 
 class HspLink(LinkKind):
@@ -18,11 +18,13 @@ class HspLink(LinkKind):
         return ("hsp",)
 
     def parse_bus(self, t, name: str, interface: str, key: str) -> BusConfig:
-        return BusConfig(name, interface, t.string("channel"), t.integer("baudrate", 1_000_000, min=1200, max=12_000_000),
+        return BusConfig(name, interface, t.string("channel", doc=CHANNEL_DOC),
+                         t.integer("baudrate", 1_000_000, min=1200, max=12_000_000, unit="bit/s",
+                                   doc="the serial line's baud rate; the board's line load is checked against it"),
                          key, self)
 
     def parse_joint(self, t, bus: BusConfig, index_on_bus: int) -> tuple[str, type, int]:
-        protocol = t.string("protocol", "hsp", choices=("hsp",))
+        protocol = t.string("protocol", "hsp", choices=("hsp",), doc=PROTOCOL_DOC)
         if index_on_bus > HspJoint.can_id_range[1]:
             raise t.error("bus", f"board {bus.name!r} has at most {HspJoint.can_id_range[1] + 1} joints")
         return protocol, HspJoint, index_on_bus
