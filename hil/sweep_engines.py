@@ -1,7 +1,9 @@
 """Where a sweep's points run: a local process pool (pebble, one process per core, a
 per-point timeout that kills a hung point's process) or an existing Dask cluster
-(``--engine dask``, the ``cluster`` extra). Each yields (point, result) as points finish;
-a point that raises, dies or hangs is a failed result, never the campaign's end."""
+(``--engine dask``, the ``cluster`` extra; with a timeout each point runs in a process
+of its own on its worker, killed as the pool's are). Each yields (point, result) as
+points finish; a point that raises, dies or hangs is a failed result, never the
+campaign's end."""
 from __future__ import annotations
 
 import os
@@ -22,6 +24,10 @@ class EngineError(InputError):
 def _error_text(e: BaseException) -> str:
     text = str(e).splitlines()[0] if str(e) else ""
     return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+def _timed_out(timeout_s: float) -> dict:
+    return failed_row(f"timed out after {timeout_s:g} s (the point's process was killed)")
 
 
 class Engine(ABC):
@@ -61,7 +67,7 @@ class LocalEngine(Engine):
                 try:
                     yield point, future.result()
                 except FutureTimeout:
-                    yield point, failed_row(f"timed out after {sweep.timeout_s:g} s (the point's process was killed)")
+                    yield point, _timed_out(sweep.timeout_s)
                 except Exception as e:  # the point's process died or raised outside the run
                     yield point, failed_row(_error_text(e))
         finally:
@@ -98,10 +104,13 @@ class DaskEngine(Engine):
     def map(self, sweep: Sweep, points: list[Point], out: Path):
         from dask.distributed import as_completed
 
+        if points and sweep.timeout_s is not None:  # each point a fork: let the forks inherit the imports
+            self._client.run(_warm_worker, str(sweep.base), points[0].overrides)
         futures = {}
         for point in points:
             f = self._client.submit(_dask_point, str(sweep.base), point.overrides, str(_log_path(out, point)),
-                                    sweep.keep_logs, sweep.window, self.logs == "return", pure=False)
+                                    sweep.keep_logs, sweep.window, self.logs == "return", sweep.timeout_s,
+                                    pure=False)
             futures[f] = point
         try:
             for future in as_completed(futures):
@@ -117,23 +126,91 @@ class DaskEngine(Engine):
         self._client.close()
 
 
-def _dask_point(base: str, overrides, log_path: str, keep: str, window, return_log: bool) -> dict:
+def _dask_point(base: str, overrides, log_path: str, keep: str, window, return_log: bool,
+                timeout_s: float | None = None) -> dict:
     """run_point on a Dask worker; with ``return_log`` the kept log comes back as bytes
-    (written under a worker-local temporary name first)."""
+    (written under a worker-local temporary name first). With ``timeout_s`` the point runs
+    in a child process of the worker, killed at the timeout (a worker's thread cannot be
+    stopped, and a hung one would hold the worker for good)."""
     import tempfile
 
     if not return_log:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
-        return run_point(base, overrides, log_path, keep, window)
+        return _bounded(timeout_s, base, overrides, log_path, keep, window)
     with tempfile.TemporaryDirectory() as tmp:
-        row = run_point(base, overrides, str(Path(tmp) / Path(log_path).name), keep, window)
+        row = _bounded(timeout_s, base, overrides, str(Path(tmp) / Path(log_path).name), keep, window)
         if row.get("log"):
             row["log_bytes"] = Path(row["log"]).read_bytes()
             row["log"] = None
         return row
 
 
+def _warm_worker(base: str, overrides) -> None:
+    """One tick of a sweep's first point on this worker, into a file thrown away: the
+    modules a point imports as it runs (the simulator, the log's) are then the worker's
+    own, and each point forked from it starts without importing them again (about
+    70 ms a point of the main job). Anything that goes wrong is the point's to report."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            run_point(base, (*overrides, "loop.duration_s=1e-3", "faults=[]"), str(Path(tmp) / "warm.mcap"), "none")
+        except Exception:
+            pass
+
+
+def _bounded(timeout_s: float | None, *args) -> dict:
+    """run_point(*args) here, or with ``timeout_s`` in a child process killed past it:
+    forked by pebble (not a daemon: the run may start processes of its own), or, from a
+    daemonic worker (Dask's default, which may not fork children through
+    multiprocessing), a fresh interpreter running this module (about half a second more
+    a point: ``DASK_DISTRIBUTED__WORKER__DAEMON=False`` on the workers avoids it)."""
+    if timeout_s is None:
+        return run_point(*args)
+    import multiprocessing as mp
+
+    if mp.current_process().daemon:
+        return _in_interpreter(timeout_s, *args)
+    from pebble import concurrent
+
+    child = concurrent.process(timeout=timeout_s, daemon=False, context=mp.get_context("fork"))(run_point)
+    try:
+        return child(*args).result()
+    except FutureTimeout:
+        return _timed_out(timeout_s)
+    except Exception as e:  # the point's process died or raised outside the run
+        return failed_row(_error_text(e))
+
+
+def _in_interpreter(timeout_s: float, *args) -> dict:
+    """run_point(*args) in ``python -m hil.sweep_engines``: the arguments as JSON on its
+    stdin, the row as JSON on its stdout's last line; killed past ``timeout_s``."""
+    import subprocess
+    import sys
+
+    import orjson
+
+    try:
+        r = subprocess.run([sys.executable, "-m", "hil.sweep_engines"], input=orjson.dumps(args),
+                           capture_output=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return _timed_out(timeout_s)
+    if r.returncode != 0:
+        last = r.stderr.decode(errors="replace").strip().splitlines()[-1:] or [""]
+        return failed_row(f"the point's process exited with status {r.returncode}: {last[0]}".rstrip(": "))
+    return orjson.loads(r.stdout.splitlines()[-1])
+
+
 def engine_for(name: str, jobs: int | None = None, address: str | None = None, logs: str = "shared") -> Engine:
     if name == "local":
         return LocalEngine(jobs)
     return DaskEngine(address, logs)
+
+
+if __name__ == "__main__":  # one point for _in_interpreter
+    import sys
+
+    import orjson
+
+    row = run_point(*orjson.loads(sys.stdin.buffer.read()))
+    sys.stdout.buffer.write(b"\n" + orjson.dumps(row, option=orjson.OPT_SERIALIZE_NUMPY) + b"\n")

@@ -195,6 +195,38 @@ def test_dask_runs_the_same_points_on_a_local_cluster(tmp_path):
                for r in remote)
 
 
+@pytest.mark.parametrize("daemon", [True, False])
+def test_a_hanging_point_on_dask_is_a_failed_row_and_its_worker_goes_on(tmp_path, daemon):
+    """One worker; the middle point hangs past timeout_s: killed, a failed row, and the
+    worker runs the last point. On a daemonic worker (Dask's default) each point runs in
+    a fresh interpreter; on one that is not, in a fork of the worker."""
+    distributed = pytest.importorskip("dask.distributed", reason="the cluster extra (dask[distributed]) is not installed")
+    import dask
+    from hil.sweep import load_sweep, run_campaign
+    from hil.sweep_engines import DaskEngine
+    path = write_sweep(tmp_path, '''mode = "grid"
+timeout_s = 5.0
+[set]
+"loop.duration_s" = 0.2
+[[axes]]
+key = "faults"
+values = [[], [{kind = "slow_controller", start_s = 0.1, extra_s = 1.0}], [{kind = "drop_replies", rate = 0.01, start_s = 0.1}]]
+''')
+    with dask.config.set({"distributed.worker.daemon": daemon}), \
+            distributed.LocalCluster(n_workers=1, threads_per_worker=1, host="127.0.0.1", dashboard_address=None,
+                                     processes=True) as cluster:
+        engine = DaskEngine(cluster.scheduler_address)
+        is_daemon = engine._client.run(lambda: __import__("multiprocessing").current_process().daemon)
+        assert set(is_daemon.values()) == {daemon}
+        try:
+            rows = run_campaign(load_sweep(path), tmp_path / "out", engine)
+        finally:
+            engine.close()
+    by_point = {r["point"]: r for r in rows}
+    assert [by_point[i]["stop_reason"] for i in range(3)] == ["completed", "not run", "completed"]
+    assert by_point[1]["error"] == "timed out after 5 s (the point's process was killed)"
+
+
 def test_the_plot_is_the_table_as_a_heat_map_with_failed_points_marked():
     from hil.plots import sweep_figure
     rows = [{"a": a, "b": b, "m": 10 * a + b, "stop_reason": "completed" if (a, b) != (1, 2) else "safety stop",
