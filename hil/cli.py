@@ -281,7 +281,7 @@ def cmd_identify(args) -> int:
         model = parse_config(dict(log.config), Path(log.config.get("source", args.log))).model
     except ConfigError as e:
         raise LogError(f"{args.log}: its stored config does not build the arm model: {e}") from None
-    result = identify(log, model, args.window, args.cutoff_hz, args.friction)
+    result = identify(log, model, args.window, args.cutoff_hz, args.friction, velocity=args.velocity)
     out = result.as_dict()
     if args.validate:
         from hil.identify import validate
@@ -537,7 +537,10 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("log", help="MCAP log written by hil run (an exciting run: configs/two_link_excite.toml)")
     i.add_argument("--window", help="A:B seconds of run time to use (default: all)")
     i.add_argument("--friction", action="store_true", help="also identify viscous and Coulomb friction per joint")
-    i.add_argument("--cutoff-hz", type=float, default=5.0, help="the zero-phase low-pass before q'' (default 5 Hz)")
+    i.add_argument("--cutoff-hz", type=float, default=5.0,
+                   help="the zero-phase low-pass before differentiating (default 5 Hz)")
+    i.add_argument("--velocity", choices=("position", "reported"), default="position",
+                   help="q' from the position (default: finer than a driver's velocity) or the drivers' reports")
     i.add_argument("--validate", metavar="OTHER_LOG", help="predict a second run's torques: NRMSE per joint")
     i.add_argument("--write-config", metavar="CONFIG", help="write CONFIG with [controller] a_hat0 from the estimate")
     i.add_argument("--out", help="where --write-config writes")

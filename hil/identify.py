@@ -7,11 +7,18 @@ With the logged q, q' and the torque, the rigid-body model is linear in its para
 
 (:meth:`arm_model.ArmModel.regressor` with q_r' = q', q_r'' = q''; ``friction`` adds
 the viscous columns D and the Coulomb columns F_c, the plant's own tanh-smoothed form).
-q'' is the derivative of q' after a zero-phase low-pass (a 4th-order Butterworth run
-forward and back, ``scipy.signal.filtfilt``, cut-off ``cutoff_hz``); the same filter
-is applied to q, q' and the torque, so regressor and torque share its lag (none) and
-its attenuation. The first and last ``edge_s`` of the window are dropped (the filter's
-start-up). The torque is the drivers' reported torque where they report one (varying),
+q' is the derivative of q after a zero-phase low-pass (a 4th-order Butterworth run
+forward and back, ``scipy.signal.filtfilt``, cut-off ``cutoff_hz``), and q'' that of
+q': a driver's position is finer than its velocity (MIT frames: 16 bits against 12;
+the velocity's steps are a slow signal's, an error that does not average out).
+``velocity = "reported"`` takes the drivers' velocity instead, after the same
+low-pass. The torque is piecewise constant (each held for a period), and taken at each
+sample as the mean of the holds on either side of it. Y is built from the filtered q, q', q'', and then the same filter is applied to the
+torque and to every column of Y (Gautier's parallel filtering): the filtered model is
+then exactly the model of the filtered torque, lag and attenuation alike, where
+filtering the torque alone would not match Y's nonlinear columns (the Coulomb term's
+steep tanh at every velocity reversal above all). The first and last ``edge_s`` of the
+window are dropped (the filter's start-up). The torque is the drivers' reported torque where they report one (varying),
 else the commanded torque after the safety layer; :attr:`Identification.torque_source`
 says which.
 
@@ -45,6 +52,7 @@ class Identification:
     joint_names: list[str]
     torque_source: str  # "measured" (the drivers' reports) or "commanded"
     samples: int
+    velocity_source: str  # "position" (q' from the position) or "reported" (the drivers')
     true: np.ndarray | None = None  # hil.true_parameters, when the log is a simulated run's
 
     def as_dict(self) -> dict:
@@ -59,7 +67,7 @@ class Identification:
                                          if self.true[i] else None)
             rows.append(row)
         return {"parameters": rows, "condition_number": self.condition_number, "torque_source": self.torque_source,
-                "samples": self.samples,
+                "velocity_source": self.velocity_source, "samples": self.samples,
                 "residual_rms_nm": dict(zip(self.joint_names, map(float, self.residual_rms_nm)))}
 
 
@@ -85,8 +93,11 @@ def regressor_rows(model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, fricti
     return np.stack(rows)
 
 
+VELOCITY_SOURCES = ("position", "reported")
+
+
 def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,
-                         edge_s: float = 0.5):
+                         edge_s: float = 0.5, velocity: str = "position"):
     """(Y (samples, n, p), tau (samples, n), torque source, parameter names) of a log, as
     the fit uses them: filtered, q'' differentiated, the filter's ends dropped."""
     from hil.analysis import parse_window
@@ -104,23 +115,38 @@ def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float
         raise IdentificationError(f"--cutoff-hz {cutoff_hz:g}: must lie between 0 and half the rate ({0.5 * rate:g} Hz)")
     varies = np.ptp(measured, axis=0) > 0
     torque, source = (measured, "measured") if varies.all() else (cmd["torque_nm"][keep], "commanded")
+    # A driver holds each torque for a period: the state's instant lies between two holds,
+    # whose mean is the torque there. A reply reports the hold up to its state's instant;
+    # the command at a tick is held after it. (Either sample alone is half a period off:
+    # about 1 % of a4 in a noise-free run, none with the mean.)
+    held = torque.copy()
+    if source == "measured":
+        held[:-1] = 0.5 * (torque[:-1] + torque[1:])
+    else:
+        held[1:] = 0.5 * (torque[:-1] + torque[1:])
+    torque = held
     if not np.ptp(torque, axis=0).any():
         raise IdentificationError(f"{log.path}: the log has no torque that varies (neither reported nor commanded)")
     edge = int(round(edge_s * rate))
     if len(t) <= 2 * edge + model.n * 10:
         raise IdentificationError(f"{log.path}: {len(t) / rate:.2f} s in the window: too short to identify from "
                                   f"(the filter's {edge_s:g} s at each end are dropped)")
-    q, qd, torque = (_lowpass(x, cutoff_hz, rate) for x in (q, qd, torque))
+    q = _lowpass(q, cutoff_hz, rate)
+    qd = np.gradient(q, t, axis=0) if velocity == "position" else _lowpass(qd, cutoff_hz, rate)
     qdd = np.gradient(qd, t, axis=0)
-    names = parameter_names(model, friction)
+    # Parallel filtering: the same filter on the torque and on every column of Y, so that
+    # filtered torque = filtered Y a holds exactly for the linear model (Y's columns are
+    # nonlinear in q and q': filtering their inputs alone would not give it).
+    Y = _lowpass(regressor_rows(model, q, qd, qdd, friction), cutoff_hz, rate)
+    torque = _lowpass(torque, cutoff_hz, rate)
     sl = slice(edge, len(t) - edge)
-    return regressor_rows(model, q[sl], qd[sl], qdd[sl], friction), torque[sl], source, names
+    return Y[sl], torque[sl], source, parameter_names(model, friction)
 
 
 def identify(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,
-             edge_s: float = 0.5, max_condition: float = 1e6) -> Identification:
+             edge_s: float = 0.5, max_condition: float = 1e6, velocity: str = "position") -> Identification:
     """The parameters of ``model`` (the log's arm model) from ``log`` (:class:`hil.log_reader.Log`)."""
-    Y, tau, source, names = regressor_and_torque(log, model, window, cutoff_hz, friction, edge_s)
+    Y, tau, source, names = regressor_and_torque(log, model, window, cutoff_hz, friction, edge_s, velocity)
     flat_Y, flat_tau = Y.reshape(-1, Y.shape[2]), tau.reshape(-1)
     _check_rank(log, flat_Y, names, max_condition)
     a0 = np.linalg.lstsq(flat_Y, flat_tau, rcond=None)[0]
@@ -133,14 +159,15 @@ def identify(log, model, window: str | None = None, cutoff_hz: float = 5.0, fric
     cov = s2 * np.linalg.inv(Yw.T @ Yw)
     residual = np.sqrt(np.mean((tau - Y @ a) ** 2, axis=0))
     return Identification(names, a, np.sqrt(np.diag(cov)), _condition(flat_Y), residual, list(log.joints), source,
-                          len(tau), _true(log, names, model))
+                          len(tau), velocity, _true(log, names, model))
 
 
 def validate(result: Identification, other, model, window: str | None = None, cutoff_hz: float = 5.0) -> dict:
     """Per joint NRMSE of the torques of ``other`` (a second log) predicted from ``result``:
     RMS(tau - Y a) / the standard deviation of tau, on the same filtered signals."""
     friction = "Fc1" in result.names
-    Y, tau, source, names = regressor_and_torque(other, model, window, cutoff_hz, friction)
+    Y, tau, source, names = regressor_and_torque(other, model, window, cutoff_hz, friction,
+                                                 velocity=result.velocity_source)
     if names != result.names:
         raise IdentificationError(f"{other.path}: its arm's parameters ({', '.join(names)}) are not the estimate's")
     err = tau - Y @ result.estimate
@@ -230,6 +257,7 @@ def format_identification(r: Identification) -> str:
             err = f"{100 * row['relative_error']:7.3f}%" if row.get("relative_error") is not None else "       -"
             line += f" {true:13.6g} {err}" if true == true else f" {'-':>13} {'-':>8}"
         lines.append(line)
-    lines.append(f"condition number {r.condition_number:.3g}; {r.samples} samples; torque: {r.torque_source}")
+    lines.append(f"condition number {r.condition_number:.3g}; {r.samples} samples; torque: {r.torque_source}; "
+                 f"velocity: {'from the position' if r.velocity_source == 'position' else 'reported'}")
     lines.append("residual torque RMS [N·m]  " + "  ".join(f"{k} {v:.4g}" for k, v in d["residual_rms_nm"].items()))
     return "\n".join(lines)

@@ -16,6 +16,12 @@ def hil(*args, timeout=600):
                           timeout=timeout)
 
 
+#: the shipped excitation on a serial board whose HSP frames carry float32: the noise-free case
+NOISE_FREE = ['bus={interface="hsp", channel="sim", baudrate=1000000}',
+              'joints=[{name="shoulder", protocol="hsp", t_max=25.0, torque_limit=12.0}, '
+              '{name="elbow", protocol="hsp", t_max=15.0, torque_limit=6.0}]']
+
+
 @pytest.fixture(scope="module")
 def excited(tmp_path_factory):
     from hil.config import load_config
@@ -23,25 +29,48 @@ def excited(tmp_path_factory):
     return run(load_config(CONFIGS / "two_link_excite.toml"), tmp_path_factory.mktemp("id") / "ex.mcap").log_path
 
 
-def test_the_shipped_excitation_identifies_the_arm(excited):
-    """Measured in this session (noise-free lockstep, the MIT drivers' quantised replies,
-    20 s of hil excite's series): the gravity and first inertia terms within 1 %, every
-    parameter above 1 % of the largest within 3 %; the small a4 and the friction levels
-    are not (the drivers' 12-bit velocity, see docs/identify.md)."""
-    r = hil("identify", excited, "--friction", "--json")
+@pytest.fixture(scope="module")
+def excited_noise_free(tmp_path_factory):
+    from hil.config import load_config
+    from hil.runner import run
+    return run(load_config(CONFIGS / "two_link_excite.toml", NOISE_FREE),
+               tmp_path_factory.mktemp("id") / "ex_hsp.mcap").log_path
+
+
+def _errors(out: dict) -> dict:
+    return {p["name"]: p["relative_error"] for p in out["parameters"] if p.get("relative_error") is not None}
+
+
+@pytest.mark.parametrize("drivers, bound", [("mit", 0.03), ("hsp", 0.01)])
+def test_the_shipped_excitation_identifies_the_arm(excited, excited_noise_free, drivers, bound):
+    """The issue's targets, 20 s of hil excite's series in lockstep: every parameter
+    (friction included) within 3 % of the arm's own through the MIT drivers' quantised
+    replies, within 1 % noise-free (an HSP board's float32 frames). Measured here: 1.3 %
+    (a4) and 0.98 % (D1) at most."""
+    r = hil("identify", excited if drivers == "mit" else excited_noise_free, "--friction", "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    assert out["torque_source"] == "measured" and out["condition_number"] < 5
+    assert out["torque_source"] == "measured" and out["velocity_source"] == "position"
+    assert out["condition_number"] < 5
+    errors = _errors(out)
+    assert set(errors) == {"a1", "a2", "a3", "a4", "a5", "a7", "a8", "D1", "D2", "Fc1", "Fc2"}  # a6 is 0
+    assert max(errors.values()) < bound, errors
     by = {p["name"]: p for p in out["parameters"]}
-    for name in ("a1", "a3", "a5", "a7"):
-        assert by[name]["relative_error"] < 0.01, by[name]
-    for name in ("a2", "a8"):
-        assert by[name]["relative_error"] < 0.03, by[name]
-    assert abs(by["a6"]["estimate"]) < 0.01 * by["a5"]["estimate"]  # true a6 = 0 (the upper arm's com on its axis)
-    assert all(v < 0.02 for v in out["residual_rms_nm"].values())
+    assert abs(by["a6"]["estimate"]) < 0.001 * by["a5"]["estimate"]  # true a6 = 0 (the upper arm's com on its axis)
+    assert all(v < 0.005 for v in out["residual_rms_nm"].values())
     # the table says the same in words
     table = hil("identify", excited, "--friction").stdout
-    assert "torque: measured" in table and "condition number" in table and "a5" in table
+    assert "torque: measured; velocity: from the position" in table and "condition number" in table
+
+
+def test_the_drivers_velocity_is_coarser_than_their_position(excited):
+    """--velocity reported: the MIT drivers' 12-bit velocity, whose steps a slow signal
+    does not average out, costs a4 several times the error of q' from the position."""
+    from_position = _errors(json.loads(hil("identify", excited, "--friction", "--json").stdout))
+    r = hil("identify", excited, "--friction", "--json", "--velocity", "reported")
+    reported = json.loads(r.stdout)
+    assert reported["velocity_source"] == "reported"
+    assert _errors(reported)["a4"] > 2 * from_position["a4"]
 
 
 def test_the_fit_uses_commanded_torque_where_the_drivers_report_none(excited):
