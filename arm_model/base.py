@@ -47,6 +47,23 @@ class Link:
         )
 
 
+@dataclass(frozen=True)
+class PhysicalParameters:
+    """The parameter vector a (friction aside) as a function of physical quantities x, for
+    a fit that can only return a physically consistent arm (``hil identify --physical``):
+    every x within [lower, upper] is a real arm. ``x0`` is a neutral arm, not this one's
+    values (a fit must not start from the answer)."""
+
+    names: list[str]  # x's entries, e.g. "link1.mass"
+    x0: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    base: Callable[[np.ndarray], np.ndarray]  # x -> a
+    jacobian: Callable[[np.ndarray], np.ndarray] | None = None  # x -> da/dx (None: differences)
+    #: x -> the arm it stands for, by name and in SI units (masses, centres of mass, inertias)
+    describe: Callable[[np.ndarray], dict[str, float]] | None = None
+
+
 class ArmModel(ABC):
     """A serial arm's dynamics; pure functions of the state, SI units, joint order fixed.
 
@@ -104,6 +121,25 @@ class ArmModel(ABC):
         """Y(q, q', q_r', q_r''), n x len(a), with Y a = H q_r'' + C(q, q') q_r' + g(q)
         [+ D q_r' when ``friction``] (paper eq. 11-12 and 19-20). Gravity columns
         are present only when gravity_m_s2 != 0."""
+
+    def physical_parameters(self) -> PhysicalParameters:
+        """a from each link's mass (> 0), centre of mass (x along the link, y across it) and
+        inertia about it (≥ 0), the lengths and friction kept: any arm built from
+        :class:`Link` records. A model of another kind overrides this."""
+        lengths = [link.length for link in self.links]
+        names = [f"link{i + 1}.{k}" for i in range(self.n) for k in ("mass", "com_x", "com_y", "inertia")]
+        x0 = np.array([v for length in lengths for v in (1.0, 0.5 * length, 0.0, length ** 2 / 12.0)])
+        inf = np.inf
+        lower = np.tile([1e-9, -inf, -inf, 0.0], self.n)
+        upper = np.full(4 * self.n, inf)
+
+        def arm(x: np.ndarray) -> ArmModel:
+            links = [Link(m, length, math.hypot(cx, cy), math.atan2(cy, cx), inertia)
+                     for length, (m, cx, cy, inertia) in zip(lengths, x.reshape(self.n, 4))]
+            return type(self)(links, self.gravity_m_s2, self.coulomb_velocity_rad_s)
+
+        return PhysicalParameters(names, x0, lower, upper, lambda x: arm(x).parameters(False),
+                                  describe=lambda x: dict(zip(names, map(float, x))))
 
     def gravity_regressor(self, q: np.ndarray) -> np.ndarray:
         """G(q), n x len(a), with g(q) = G(q) a (the gravity columns of :meth:`regressor`)."""

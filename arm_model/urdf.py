@@ -58,7 +58,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from arm_model.base import ArmModel
+from arm_model.base import ArmModel, PhysicalParameters
 
 #: Pinocchio's order of a body's inertial parameters (Inertia.toDynamicParameters)
 INERTIAL_PARAMETERS = ("m", "mx", "my", "mz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
@@ -439,6 +439,38 @@ class UrdfArm(ArmModel):
 
     def parameters(self, friction: bool = False) -> np.ndarray:
         return np.concatenate([self._a, self.viscous]) if friction else self._a.copy()
+
+    def physical_parameters(self) -> PhysicalParameters:
+        """a from each body's log-Cholesky parameters (Rucker and Wensing 2022, Pinocchio's
+        ``LogCholeskyParameters``): every value is a body with positive mass and a positive
+        definite pseudo-inertia, so the inertias are physically consistent (triangle
+        inequalities included). x0: every body 1 kg, its inertia Pinocchio's for zeros."""
+        bodies = self.body_names
+        names = [f"{body}.eta{k}" for body in bodies for k in range(10)]
+        P = self._base.projection
+
+        def each(x: np.ndarray):
+            return [pin.LogCholeskyParameters(eta) for eta in x.reshape(len(bodies), 10)]
+
+        def base(x: np.ndarray) -> np.ndarray:
+            return P @ np.concatenate([lc.toDynamicParameters() for lc in each(x)])
+
+        def jacobian(x: np.ndarray) -> np.ndarray:
+            blocks = [lc.calculateJacobian() for lc in each(x)]
+            return np.hstack([P[:, 10 * k:10 * k + 10] @ J for k, J in enumerate(blocks)])
+
+        def describe(x: np.ndarray) -> dict[str, float]:
+            out = {}
+            for body, lc in zip(bodies, each(x)):
+                inertia = lc.toInertia()
+                out[f"{body}.mass"] = float(inertia.mass)
+                out |= {f"{body}.com_{axis}": float(c) for axis, c in zip("xyz", inertia.lever)}
+                out |= {f"{body}.I{axis}{axis}": float(v) for axis, v in zip("xyz", np.diag(inertia.inertia))}
+            return out
+
+        n = len(names)
+        return PhysicalParameters(names, np.zeros(n), np.full(n, -np.inf), np.full(n, np.inf), base, jacobian,
+                                  describe)
 
     def full_parameters(self) -> np.ndarray:
         """pi: the 10 inertial parameters of every body, in Pinocchio's joint order."""

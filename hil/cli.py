@@ -276,23 +276,37 @@ def cmd_identify(args) -> int:
     from hil.identify import format_identification, identify
     from hil.log_reader import read_log
 
+    if args.plot:  # matplotlib and the path, before the fit
+        from hil.plots import prepare_output
+
+        prepare_output(args.plot)
     log = read_log(args.log)
     try:
         model = parse_config(dict(log.config), Path(log.config.get("source", args.log))).model
     except ConfigError as e:
         raise LogError(f"{args.log}: its stored config does not build the arm model: {e}") from None
-    result = identify(log, model, args.window, args.cutoff_hz, args.friction, velocity=args.velocity)
+    result = identify(log, model, args.window, args.cutoff_hz, args.friction, velocity=args.velocity,
+                      physical=args.physical)
     out = result.as_dict()
     if args.validate:
         from hil.identify import validate
 
         out["validation"] = validate(result, read_log(args.validate), model, None, args.cutoff_hz)
+    if args.plot:
+        from hil.identify import predict
+        from hil.plots import plot_identification
+
+        panels = [("fit", *predict(result, log, model, args.window, args.cutoff_hz)[:3])]
+        if args.validate:
+            panels.append(("validation", *predict(result, read_log(args.validate), model, None, args.cutoff_hz)[:3]))
+        out["plot"] = str(plot_identification(panels, list(log.joints), args.plot))
     if args.write_config:
         from hil.identify import write_config
 
         if not args.out:
             raise ConfigError("--write-config needs --out NEW.toml")
-        out["wrote"] = {"config": args.out, "a_hat0": write_config(result, args.write_config, args.out)}
+        key, names = write_config(result, args.write_config, args.out)
+        out["wrote"] = {"config": args.out, "key": f"controller.{key}", "parameters": names}
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
@@ -300,8 +314,10 @@ def cmd_identify(args) -> int:
     if "validation" in out:
         print(f"validation on {args.validate}: NRMSE " + "  ".join(f"{k} {v:.3f}" for k, v in
                                                                    out["validation"]["nrmse"].items()))
+    if "plot" in out:
+        print(f"plot -> {out['plot']}")
     if "wrote" in out:
-        print(f"a_hat0 ({', '.join(out['wrote']['a_hat0'])}) -> {args.out}")
+        print(f"{out['wrote']['key']} ({', '.join(out['wrote']['parameters'])}) -> {args.out}")
     return 0
 
 
@@ -539,10 +555,14 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--friction", action="store_true", help="also identify viscous and Coulomb friction per joint")
     i.add_argument("--cutoff-hz", type=float, default=5.0,
                    help="the zero-phase low-pass before differentiating (default 5 Hz)")
+    i.add_argument("--plot", metavar="PNG", help="draw measured against predicted torque (the fit's run and "
+                                                 "--validate's) into PNG (the plot extra)")
+    i.add_argument("--physical", action="store_true",
+                   help="fit physically consistent arms only (positive masses, consistent inertias)")
     i.add_argument("--velocity", choices=("position", "reported"), default="position",
                    help="q' from the position (default: finer than a driver's velocity) or the drivers' reports")
     i.add_argument("--validate", metavar="OTHER_LOG", help="predict a second run's torques: NRMSE per joint")
-    i.add_argument("--write-config", metavar="CONFIG", help="write CONFIG with [controller] a_hat0 from the estimate")
+    i.add_argument("--write-config", metavar="CONFIG", help="write CONFIG with the estimate as its law's start (a_hat0; PD: gravity_parameters)")
     i.add_argument("--out", help="where --write-config writes")
     i.add_argument("--json", action="store_true", help="print one JSON object")
     i.set_defaults(func=cmd_identify)

@@ -25,7 +25,12 @@ says which.
 The fit is weighted least squares: an ordinary fit first, then each joint's rows
 weighted by 1 / its residual RMS (joints with larger torques do not drown the others).
 Standard errors come from the weighted residual's variance and (Y^T W Y)^-1; the
-condition number is that of Y with unit-norm columns. A regressor whose columns are
+condition number is that of Y with unit-norm columns. With ``physical`` the same
+weighted residual is minimised over physically consistent arms only
+(:meth:`arm_model.ArmModel.physical_parameters`: links of positive mass and
+non-negative inertia; for a URDF arm, each body's log-Cholesky parameters), friction
+levels non-negative, by scipy's bounded trust-region least squares on the problem's QR
+reduction; the standard errors stay the unconstrained fit's. A regressor whose columns are
 dependent (too short a run, too little excitation) is refused with the parameters
 that cannot be told apart.
 """
@@ -54,6 +59,8 @@ class Identification:
     samples: int
     velocity_source: str  # "position" (q' from the position) or "reported" (the drivers')
     true: np.ndarray | None = None  # hil.true_parameters, when the log is a simulated run's
+    #: with --physical: one arm the estimate is exactly (PhysicalParameters.describe), else None
+    physical: dict[str, float] | None = None
 
     def as_dict(self) -> dict:
         rows = []
@@ -68,6 +75,8 @@ class Identification:
             rows.append(row)
         return {"parameters": rows, "condition_number": self.condition_number, "torque_source": self.torque_source,
                 "velocity_source": self.velocity_source, "samples": self.samples,
+                "fit": "physical" if self.physical is not None else "weighted least squares",
+                **({"physical_arm": self.physical} if self.physical is not None else {}),
                 "residual_rms_nm": dict(zip(self.joint_names, map(float, self.residual_rms_nm)))}
 
 
@@ -98,8 +107,8 @@ VELOCITY_SOURCES = ("position", "reported")
 
 def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,
                          edge_s: float = 0.5, velocity: str = "position"):
-    """(Y (samples, n, p), tau (samples, n), torque source, parameter names) of a log, as
-    the fit uses them: filtered, q'' differentiated, the filter's ends dropped."""
+    """(Y (samples, n, p), tau (samples, n), torque source, parameter names, t (samples,))
+    of a log, as the fit uses them: filtered, q'' differentiated, the filter's ends dropped."""
     from hil.analysis import parse_window
 
     js, cmd = log.topics["/joint_state"], log.topics["/command"]
@@ -140,13 +149,14 @@ def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float
     Y = _lowpass(regressor_rows(model, q, qd, qdd, friction), cutoff_hz, rate)
     torque = _lowpass(torque, cutoff_hz, rate)
     sl = slice(edge, len(t) - edge)
-    return Y[sl], torque[sl], source, parameter_names(model, friction)
+    return Y[sl], torque[sl], source, parameter_names(model, friction), t[sl]
 
 
 def identify(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,
-             edge_s: float = 0.5, max_condition: float = 1e6, velocity: str = "position") -> Identification:
+             edge_s: float = 0.5, max_condition: float = 1e6, velocity: str = "position",
+             physical: bool = False) -> Identification:
     """The parameters of ``model`` (the log's arm model) from ``log`` (:class:`hil.log_reader.Log`)."""
-    Y, tau, source, names = regressor_and_torque(log, model, window, cutoff_hz, friction, edge_s, velocity)
+    Y, tau, source, names, _ = regressor_and_torque(log, model, window, cutoff_hz, friction, edge_s, velocity)
     flat_Y, flat_tau = Y.reshape(-1, Y.shape[2]), tau.reshape(-1)
     _check_rank(log, flat_Y, names, max_condition)
     a0 = np.linalg.lstsq(flat_Y, flat_tau, rcond=None)[0]
@@ -157,35 +167,77 @@ def identify(log, model, window: str | None = None, cutoff_hz: float = 5.0, fric
     dof = max(1, Yw.shape[0] - Yw.shape[1])
     s2 = float(np.sum((tw - Yw @ a) ** 2)) / dof
     cov = s2 * np.linalg.inv(Yw.T @ Yw)
+    arm = None
+    if physical:
+        a, arm = physical_fit(model, Yw, tw, a)
     residual = np.sqrt(np.mean((tau - Y @ a) ** 2, axis=0))
     return Identification(names, a, np.sqrt(np.diag(cov)), _condition(flat_Y), residual, list(log.joints), source,
-                          len(tau), velocity, _true(log, names, model))
+                          len(tau), velocity, _true(log, names, model), arm)
+
+
+def physical_fit(model, Yw: np.ndarray, tw: np.ndarray, a_free: np.ndarray) -> tuple[np.ndarray, dict]:
+    """The a of a physically consistent arm minimising |Yw a - tw| (the weighted problem),
+    and that arm (:attr:`arm_model.PhysicalParameters.describe`). The parameters past the
+    model's own (viscous D, Coulomb F_c) are kept linear and non-negative, started from
+    the free fit ``a_free``; the model's from its neutral arm."""
+    from scipy.linalg import block_diag
+    from scipy.optimize import least_squares
+
+    phys = model.physical_parameters()
+    k, extra = len(phys.x0), len(a_free) - len(model.parameter_names(False))
+    Q, R = np.linalg.qr(Yw)  # |Yw a - tw|^2 = |R a - Q^T tw|^2 + what no a changes
+    c = Q.T @ tw
+
+    def full(x: np.ndarray) -> np.ndarray:
+        return np.concatenate([phys.base(x[:k]), x[k:]])
+
+    jac = "2-point" if phys.jacobian is None else \
+        (lambda x: R @ block_diag(phys.jacobian(x[:k]), np.eye(extra)))
+    x0 = np.concatenate([phys.x0, np.maximum(a_free[len(a_free) - extra:], 0.0)])
+    lower, upper = np.r_[phys.lower, np.zeros(extra)], np.r_[phys.upper, np.full(extra, np.inf)]
+    sol = least_squares(lambda x: R @ full(x) - c, np.clip(x0, lower, upper), jac=jac, bounds=(lower, upper),
+                        x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=20000)
+    arm = phys.describe(sol.x[:k]) if phys.describe is not None else {}
+    return full(sol.x), arm
+
+
+def predict(result: Identification, log, model, window: str | None = None, cutoff_hz: float = 5.0):
+    """(t, torque, torque predicted from ``result``, torque source) of ``log``, on the
+    filtered signals the fit uses (the fit's own log, or another run of the same arm)."""
+    friction = "Fc1" in result.names
+    Y, tau, source, names, t = regressor_and_torque(log, model, window, cutoff_hz, friction,
+                                                    velocity=result.velocity_source)
+    if names != result.names:
+        raise IdentificationError(f"{log.path}: its arm's parameters ({', '.join(names)}) are not the estimate's")
+    return t, tau, Y @ result.estimate, source
 
 
 def validate(result: Identification, other, model, window: str | None = None, cutoff_hz: float = 5.0) -> dict:
     """Per joint NRMSE of the torques of ``other`` (a second log) predicted from ``result``:
     RMS(tau - Y a) / the standard deviation of tau, on the same filtered signals."""
-    friction = "Fc1" in result.names
-    Y, tau, source, names = regressor_and_torque(other, model, window, cutoff_hz, friction,
-                                                 velocity=result.velocity_source)
-    if names != result.names:
-        raise IdentificationError(f"{other.path}: its arm's parameters ({', '.join(names)}) are not the estimate's")
-    err = tau - Y @ result.estimate
-    nrmse = np.sqrt(np.mean(err ** 2, axis=0)) / np.maximum(np.std(tau, axis=0), 1e-12)
+    _, tau, tau_hat, source = predict(result, other, model, window, cutoff_hz)
+    nrmse = np.sqrt(np.mean((tau - tau_hat) ** 2, axis=0)) / np.maximum(np.std(tau, axis=0), 1e-12)
     return {"log": str(other.path), "torque_source": source, "nrmse": dict(zip(other.joints, map(float, nrmse)))}
 
 
-def write_config(result: Identification, config_path, out_path) -> list[str]:
-    """``config_path`` with ``[controller] a_hat0`` set from the estimate (the law's own
-    parameter vector), validated and written to ``out_path``; the names it set."""
+def write_config(result: Identification, config_path, out_path) -> tuple[str, list[str]]:
+    """``config_path`` with the law's :attr:`~hil.controllers.Controller.estimate_key` set
+    from the estimate (``a_hat0`` of an adaptive law, ``gravity_parameters`` of PD with
+    gravity compensation: the model's parameter vector), validated and written to
+    ``out_path``; the key and the names of the values it set."""
     import tomllib
     from pathlib import Path
 
     from hil.config import ConfigError, load_config, parse_config
+    from hil.controllers import CONTROLLERS
     from hil.toml_out import dumps
 
     config_path, out_path = Path(config_path), Path(out_path)
     cfg = load_config(config_path)
+    key = CONTROLLERS[cfg.controller_kind].estimate_key
+    if key is None:
+        raise IdentificationError(f"{config_path}: controller {cfg.controller_kind!r} takes nothing from an "
+                                  f"estimate of the arm's parameters")
     raw = tomllib.loads(config_path.read_text())
     controller = raw.setdefault("controller", {})
     names = cfg.model.parameter_names(bool(controller.get("friction", False)))
@@ -193,18 +245,18 @@ def write_config(result: Identification, config_path, out_path) -> list[str]:
     if missing := [n for n in names if n not in known]:
         raise IdentificationError(f"{config_path}: its law adapts {', '.join(missing)}, which the fit did not "
                                   f"estimate (identify with --friction)")
-    controller["a_hat0"] = [float(known[n]) for n in names]
+    controller[key] = [float(known[n]) for n in names]
     try:
         parse_config(raw, config_path)
     except ConfigError as e:
-        raise IdentificationError(f"{config_path}: controller {cfg.controller_kind!r} does not start from a_hat0 "
+        raise IdentificationError(f"{config_path}: controller {cfg.controller_kind!r} does not take {key} "
                                   f"({e})") from None
-    text = f"# {config_path.name} with [controller] a_hat0 from hil identify\n" + dumps(raw)
+    text = f"# {config_path.name} with [controller] {key} from hil identify\n" + dumps(raw)
     try:
         out_path.write_text(text)
     except OSError as e:
         raise IdentificationError(f"--out {out_path}: {e.strerror or e}") from None
-    return names
+    return key, names
 
 
 def _condition(Y: np.ndarray) -> float:
@@ -257,6 +309,11 @@ def format_identification(r: Identification) -> str:
             err = f"{100 * row['relative_error']:7.3f}%" if row.get("relative_error") is not None else "       -"
             line += f" {true:13.6g} {err}" if true == true else f" {'-':>13} {'-':>8}"
         lines.append(line)
+    if r.physical is not None:
+        masses = [f"{name.rsplit('.', 1)[0]} {value:.4g} kg" for name, value in r.physical.items()
+                  if name.endswith(".mass")]
+        lines.append("physically consistent: one arm with exactly these parameters has masses " + ", ".join(masses)
+                     + " (the masses alone are not identified; --json: its centres of mass and inertias)")
     lines.append(f"condition number {r.condition_number:.3g}; {r.samples} samples; torque: {r.torque_source}; "
                  f"velocity: {'from the position' if r.velocity_source == 'position' else 'reported'}")
     lines.append("residual torque RMS [N·m]  " + "  ".join(f"{k} {v:.4g}" for k, v in d["residual_rms_nm"].items()))

@@ -715,6 +715,29 @@ def scatter_figure(rows: list[dict], axes: list[str], metric: str):
     return fig
 
 
+def plot_identification(panels: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], joints: list[str],
+                        out: str | Path) -> Path:
+    """Measured against predicted torque (``hil identify --plot``): a row per joint, a
+    column per panel (title, t [s], measured, predicted; each (samples, joints)): the
+    fit's own run and, with --validate, the held-out one. The difference is drawn too."""
+    path, folder = prepare_output(out)
+    if folder:
+        raise PlotError(f"--plot {out}: the identification's plot is one file, give a .png path")
+    Figure, _ = _matplotlib()
+    fig = Figure(figsize=(6.0 * len(panels), 2.6 * len(joints)), layout="constrained")
+    axes = fig.subplots(len(joints), len(panels), squeeze=False, sharex="col")
+    for c, (title, t, measured, predicted) in enumerate(panels):
+        nrmse = np.sqrt(np.mean((measured - predicted) ** 2, axis=0)) / np.maximum(np.std(measured, axis=0), 1e-12)
+        for j, name in enumerate(joints):
+            ax = axes[j][c]
+            ax.plot(t, measured[:, j], color="#1f77b4", lw=1.4, label="measured")
+            ax.plot(t, predicted[:, j], color="#ff7f0e", lw=1.0, ls="--", label="predicted (Y a)")
+            ax.plot(t, measured[:, j] - predicted[:, j], color="0.45", lw=0.8, label="measured − predicted")
+            _time_axis(ax, f"{title}: {name} (NRMSE {nrmse[j]:.3f})", "torque [N·m]")
+            _legend(ax)
+    return _save(fig, path)
+
+
 def plot_sweep(rows: list[dict], sweep, metric: str, out: str | Path) -> Path:
     """Write the sweep's figure to ``out`` (a PNG): :func:`sweep_figure` for a grid,
     :func:`scatter_figure` for drawn points."""

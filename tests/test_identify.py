@@ -123,7 +123,9 @@ def test_excite_keeps_the_arm_inside_its_limits_and_beats_a_hand_chosen_series()
 
 def test_validation_on_another_run_and_a_config_that_starts_from_the_estimate(excited, tmp_path):
     """The estimate predicts a different run's torques (the same series at 0.2 Hz), and
-    the main job started from it tracks better in its first second than from zero."""
+    the main job started from it (same gains, same run) settles within its tolerance at
+    least 3x sooner than from zero, up to the grasp at 10 s (which no unloaded run can
+    know of). Measured: 0 s against 9.6 s (shoulder) and 5.7 s (elbow)."""
     from hil.analysis import analyze
     from hil.config import load_config
     from hil.runner import run
@@ -135,9 +137,96 @@ def test_validation_on_another_run_and_a_config_that_starts_from_the_estimate(ex
     assert r.returncode == 0, r.stderr
     got = json.loads(r.stdout)
     assert all(v < 0.05 for v in got["validation"]["nrmse"].values()), got["validation"]
-    assert got["wrote"]["a_hat0"] == ["a1", "a2", "a3", "a4", "a5", "a6", "a7", "a8"]
-    first = ["loop.duration_s=1.0"]
-    started = analyze(run(load_config(out, first), tmp_path / "a.mcap").log_path)
-    cold = analyze(run(load_config(CONFIGS / "two_link_sim.toml", first), tmp_path / "b.mcap").log_path)
+    assert got["wrote"] == {"config": str(out), "key": "controller.a_hat0",
+                            "parameters": ["a1", "a2", "a3", "a4", "a5", "a6", "a7", "a8"]}
+    before_grasp = ["loop.duration_s=9.99"]
+    started = analyze(run(load_config(out, before_grasp), tmp_path / "a.mcap").log_path)
+    cold = analyze(run(load_config(CONFIGS / "two_link_sim.toml", before_grasp), tmp_path / "b.mcap").log_path)
     for warm, zero in zip(started["joints"], cold["joints"]):
-        assert warm["rms_error_rad"] < zero["rms_error_rad"], (warm, zero)
+        assert zero["settling_time_s"] > 3.0 and warm["settling_time_s"] <= zero["settling_time_s"] / 3, (warm, zero)
+
+
+def test_write_config_gives_pd_its_gravity_model(excited, tmp_path):
+    """PD with gravity compensation takes the estimate as gravity_parameters: g(q) =
+    G(q) a_g, the same torque as the arm's own gravity to the estimate's accuracy."""
+    from hil.config import load_config
+    out = tmp_path / "pd.toml"
+    r = hil("identify", excited, "--friction", "--write-config", CONFIGS / "two_link_pd.toml", "--out", out)
+    assert r.returncode == 0, r.stderr
+    assert "controller.gravity_parameters (a1, a2, a3, a4, a5, a6, a7, a8)" in r.stdout
+    cfg = load_config(out)
+    law = cfg.build_controller()
+    q = np.array([0.3, -0.7])
+    assert np.allclose(law.model.gravity_regressor(q) @ law.p.a_g, cfg.model.gravity_torque(q), rtol=0.01)
+    r = hil("identify", excited, "--write-config", CONFIGS / "two_link_excite.toml", "--out", tmp_path / "x.toml")
+    assert r.returncode == 2 and "gravity_compensation is false" in r.stderr, r.stderr
+
+
+def _synthetic(model, a, samples=400, seed=1):
+    """(Y stacked, tau) of ``model`` at random states for parameters ``a``: a noise-free weighted problem."""
+    rng = np.random.default_rng(seed)
+    Y = np.vstack([model.regressor(rng.uniform(-np.pi, np.pi, model.n), rng.standard_normal(model.n),
+                                   rng.standard_normal(model.n), rng.standard_normal(model.n))
+                   for _ in range(samples)])
+    return Y, Y @ a
+
+
+def test_the_physical_fit_returns_a_real_arm_where_least_squares_does_not():
+    """a2 = I2 + m2 c2^2 cannot be negative: given torques that say it is, least squares
+    returns it; the physical fit returns the best a that some arm of positive masses and
+    inertias has, and that arm rebuilt gives that a again."""
+    from arm_model import Link, TwoLink
+    from hil.identify import physical_fit
+    model = TwoLink([Link(1.0, 0.3, 0.15, 0.0, 0.0075), Link(0.8, 0.25, 0.12, 0.087, 0.0042)], 9.81)
+    impossible = model.parameters().copy()
+    impossible[1] = -0.01  # a2
+    Y, tau = _synthetic(model, impossible)
+    assert np.allclose(np.linalg.lstsq(Y, tau, rcond=None)[0], impossible)
+    a, arm = physical_fit(model, Y, tau, impossible)
+    assert a[1] >= 0 and all(arm[f"link{i}.mass"] > 0 and arm[f"link{i}.inertia"] >= 0 for i in (1, 2))
+    lengths = (0.3, 0.25)
+    rebuilt = TwoLink([Link(arm[f"link{i}.mass"], lengths[i - 1], np.hypot(arm[f"link{i}.com_x"], arm[f"link{i}.com_y"]),
+                            np.arctan2(arm[f"link{i}.com_y"], arm[f"link{i}.com_x"]), arm[f"link{i}.inertia"])
+                       for i in (1, 2)], 9.81)
+    assert np.allclose(rebuilt.parameters(), a)
+    # a possible arm is found again: the fit is least squares where the constraints do not bind
+    Y, tau = _synthetic(model, model.parameters())
+    assert np.allclose(physical_fit(model, Y, tau, model.parameters())[0], model.parameters(), rtol=1e-6, atol=1e-9)
+
+
+def test_the_physical_fit_of_a_urdf_arm_keeps_every_body_physical():
+    """The 6-DOF arm's base parameters from its log-Cholesky bodies: from a neutral start,
+    noise-free torques give the URDF's base parameters back, and each body has a positive
+    mass and a positive definite pseudo-inertia."""
+    pytest.importorskip("pinocchio")
+    from hil.config import load_config
+    from hil.identify import physical_fit
+    model = load_config(CONFIGS / "arm6_pid_mrac.toml").model
+    a_true = model.parameters()
+    Y, tau = _synthetic(model, a_true, samples=300)
+    a, arm = physical_fit(model, Y, tau, a_true)
+    assert np.allclose(a, a_true, rtol=1e-4, atol=1e-6 * np.abs(a_true).max())
+    assert len(model.physical_parameters().names) == 10 * len(model.body_names)
+    for body in model.body_names:  # a real body: positive mass, the inertia's triangle inequalities
+        I = [arm[f"{body}.I{axis}{axis}"] for axis in "xyz"]
+        assert arm[f"{body}.mass"] > 0 and min(I) > 0
+        assert all(I[i] + I[(i + 1) % 3] >= I[(i + 2) % 3] for i in range(3)), (body, I)
+
+
+def test_physical_on_the_shipped_excitation(excited):
+    r = hil("identify", excited, "--friction", "--physical", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["fit"] == "physical" and out["physical_arm"]["link1.mass"] > 0
+    assert max(_errors(out).values()) < 0.03
+    assert "physically consistent" in hil("identify", excited, "--friction", "--physical").stdout
+
+
+def test_the_plot_draws_measured_against_predicted_torque(excited, tmp_path):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "id.png"
+    r = hil("identify", excited, "--friction", "--plot", out, "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["plot"] == str(out) and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    r = hil("identify", excited, "--plot", tmp_path / "folder")
+    assert r.returncode == 2 and "give a .png path" in r.stderr and r.stderr.count("\n") == 1

@@ -67,6 +67,10 @@ class Controller(ABC):
     internals: tuple[str, ...] = ()
     #: the space of the reference it tracks: "joint" or "task" (must match the trajectory's)
     space = "joint"
+    #: the [controller] key that takes the arm model's parameter vector a (its
+    #: ``parameter_names(friction)`` order, ``friction`` the section's own key) from
+    #: ``hil identify --write-config``; None: the law takes nothing from an estimate
+    estimate_key: str | None = None
 
     @classmethod
     @abstractmethod

@@ -76,6 +76,7 @@ class OperationalSpaceParams:
 
 class OperationalSpace(Controller):
     internals = ("x_m", "x_tilde_m", "S", "a_hat", "V", "det_J", "holding", "frozen")
+    estimate_key = "a_hat0"
     space = "task"
 
     @classmethod

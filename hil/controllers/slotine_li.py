@@ -54,6 +54,7 @@ class SlotineLiParams:
 
 class SlotineLi(Controller):
     internals = ("S", "a_hat", "V", "frozen")
+    estimate_key = "a_hat0"
 
     @classmethod
     def parse(cls, t: Table, ctx: ControllerContext) -> SlotineLiParams:
