@@ -322,21 +322,22 @@ def _feedback_period_ticks(loop: LoopConfig, buses: list[BusConfig], joints: lis
 
 
 def _check_sim_twins(tables: list[Table], joints: list[JointConfig]) -> None:
-    """A simulated plant needs a simulated driver for every joint's protocol (a plugin's
-    protocol brings its own in 'hil.sim_drivers', under the same name)."""
-    from sim_plant.drivers import SIM_DRIVERS, SimDriver  # only a simulated run loads the simulator
+    """A simulated plant needs a simulated driver for every joint's protocol: registered,
+    named by its codec (``simulated_by``), or a plugin's in 'hil.sim_drivers' under the
+    protocol's name."""
+    from sim_plant.drivers import SIM_DRIVERS, SimDriver, sim_driver_for  # only a simulated run loads it
 
     for t, j in zip(tables, joints):
-        if j.protocol in SIM_DRIVERS:
-            continue
         try:
+            if sim_driver_for(j.protocol) is not None:
+                continue
             twin = load_plugin("hil.sim_drivers", j.protocol, SimDriver)
         except ValueError as e:
             raise t.error("protocol", str(e)) from None
         if twin is None:
-            raise t.error("protocol", f"{j.protocol!r} has no simulated driver (a plugin registers one as a "
-                                      f"'hil.sim_drivers' entry point of that name); on the real drivers, set "
-                                      f"plant.simulated = false")
+            raise t.error("protocol", f"{j.protocol!r} has no simulated driver (its codec names one in "
+                                      f"simulated_by, or a plugin gives one as a 'hil.sim_drivers' entry point of "
+                                      f"that name); on the real drivers, set plant.simulated = false")
         SIM_DRIVERS[j.protocol] = twin
 
 

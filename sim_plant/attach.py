@@ -11,7 +11,7 @@ import os
 from dataclasses import dataclass
 
 from firmware_bridge.transport import open_can_bus
-from sim_plant.drivers import SIM_DRIVERS
+from sim_plant.drivers import sim_driver_for
 from sim_plant.faults import FaultInjector
 from sim_plant.hsp_board import HspDevicePort, SimHspBoard
 from sim_plant.process import PlantProcess
@@ -68,7 +68,7 @@ def build_plant(cfg, plant_buses: list) -> PlantServer:
     """The simulated arm and its drivers, sensors and boards, answering on ``plant_buses``
     (the device ends of the configured buses, in config order)."""
     model = cfg.plant.build_model()  # its own instance: the plant may run in another thread
-    drivers = [SIM_DRIVERS[j.protocol].from_params(j.can_id, j.params, j.command_timeout_s) for j in cfg.joints]
+    drivers = [sim_driver_for(j.protocol).from_params(j.can_id, j.params, j.command_timeout_s) for j in cfg.joints]
     sensors = [SimForceSensor(s.can_id, s.reply_id, s.counts_per_n) for s in cfg.sensors]
     names = [b.name for b in cfg.buses]
     bus_of = [names.index(j.bus) for j in cfg.joints] + [names.index(s.bus) for s in cfg.sensors]

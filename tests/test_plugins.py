@@ -85,8 +85,8 @@ def test_without_the_plugin_the_kind_is_unknown(tmp_path):
      "controller.kind: the plugin 'hil_broken_plugin.nowhere:Law' (hil.controllers entry point 'missing') failed to "
      "load: ModuleNotFoundError: No module named 'hil_broken_plugin.nowhere'"),
     (["joints.0.protocol=no_twin", "joints.1.protocol=no_twin"],  # both: an MIT reply could not be told apart
-     "joints[0].protocol: 'no_twin' has no simulated driver (a plugin registers one as a 'hil.sim_drivers' entry "
-     "point of that name); on the real drivers, set plant.simulated = false"),
+     "joints[0].protocol: 'no_twin' has no simulated driver (its codec names one in simulated_by, or a plugin gives "
+     "one as a 'hil.sim_drivers' entry point of that name); on the real drivers, set plant.simulated = false"),
 ])
 def test_a_broken_or_incomplete_plugin_is_one_line(installed, tmp_path, override, message):
     sets = [x for o in override for x in ("--set", o)]
@@ -94,3 +94,31 @@ def test_a_broken_or_incomplete_plugin_is_one_line(installed, tmp_path, override
              str(tmp_path / "x.mcap"), cwd=tmp_path)
     assert r.returncode == 2, r.stderr
     assert r.stderr == f"hil: {EXAMPLE / 'computed_torque.toml'}: {message}\n"
+
+
+def test_a_protocol_names_its_simulated_twin(monkeypatch, tmp_path):
+    """A protocol added in three files (its codec, naming its twin in simulated_by; the
+    PROTOCOLS entry; the twin): a simulated run finds the twin with no registry of the
+    simulator's touched. A twin that does not load is one line."""
+    from firmware_bridge.protocols import PROTOCOLS, MitDriver
+    from hil.config import ConfigError, load_config
+    from hil.runner import run
+    from sim_plant.drivers import SIM_DRIVERS
+
+    class Clone(MitDriver):
+        simulated_by = "sim_plant.drivers.mit:SimMitDriver"
+
+    class Misnamed(MitDriver):
+        simulated_by = "sim_plant.drivers.mit:NoSuchDriver"
+
+    monkeypatch.setitem(PROTOCOLS, "mit_clone", Clone)
+    monkeypatch.setitem(PROTOCOLS, "misnamed", Misnamed)
+    import sim_plant.drivers as drivers
+    monkeypatch.setattr(drivers, "SIM_DRIVERS", dict(SIM_DRIVERS))  # what the run registers goes with the test
+    both = ["joints.0.protocol=mit_clone", "joints.1.protocol=mit_clone", "loop.duration_s=0.2"]
+    result = run(load_config(ROOT / "configs" / "two_link_sim.toml", both), tmp_path / "clone.mcap")
+    assert result.loop.ticks == 200 and result.loop.stop_reason == "completed"
+    assert drivers.SIM_DRIVERS["mit_clone"].__name__ == "SimMitDriver"
+    with pytest.raises(ConfigError, match=r"joints\[0\]\.protocol: 'misnamed': its simulated driver "
+                                          r"'sim_plant.drivers.mit:NoSuchDriver' does not load"):
+        load_config(ROOT / "configs" / "two_link_sim.toml", ["joints.0.protocol=misnamed", "joints.1.protocol=misnamed"])

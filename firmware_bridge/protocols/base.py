@@ -46,6 +46,11 @@ class MotorDriver(ABC):
     shares_reply_ids = False
     #: the config key that sets the reply IDs (for error messages)
     reply_id_key = "can_id"
+    #: "module:Class" of its simulated twin (a ``sim_plant.drivers.SimDriver``), imported
+    #: only by a simulated run; None: a twin registered or given as a ``hil.sim_drivers``
+    #: entry point, or none (real drivers only). A name, not an import: the wire never
+    #: imports the simulator. Not inherited: a subclass names its own twin.
+    simulated_by: str | None = None
 
     def encodable(self) -> tuple[float, float]:
         """The largest |position| [rad] and |velocity| [rad/s] a reply can carry (inf: a float

@@ -38,6 +38,7 @@ class DamiaoDriver(MitDriver):
     driver dropped out of motor mode (a reset or a brown-out)."""
 
     expect_enabled = False
+    simulated_by = "sim_plant.drivers.damiao:SimDamiaoDriver"
     can_id_range = (1, 0x7FF)  # the command's 11 bits; the reply names the driver by the low nibble
     can_id_range_why = ""
 

@@ -219,6 +219,7 @@ class MitDriver(MotorDriver):
     frames_per_tick = (8, 8)  # the command and its (AK, 8-byte) reply
     shares_reply_ids = True  # byte 0 of a reply is the driver's ID
     reply_id_key = "master_id"
+    simulated_by = "sim_plant.drivers.mit:SimMitDriver"
     can_id_range = (1, 0xFF)
     can_id_range_why = "an MIT reply names its driver in one byte"
 

@@ -103,6 +103,7 @@ class ODriveDriver(MotorDriver):
 
     can_id_range = (0, 0x3F)
     can_id_range_why = "an ODrive node ID is 6 bits of the arbitration ID (node_id << 5 | command)"
+    simulated_by = "sim_plant.drivers.odrive:SimODriveDriver"
 
     def __init__(self, node_id: int, params: ODriveParams):
         self.node_id = node_id
