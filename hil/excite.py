@@ -8,8 +8,9 @@ joint at ``base_frequency_hz``. The offsets put q_d(0) at the config's start pos
 rest where the arm is. ``scipy.optimize.minimize`` (SLSQP) minimises the condition
 number of Y (unit-norm columns; friction columns with ``friction``) over ``samples``
 points of a period, under the constraints at those points: positions inside the
-joints' limits (less ``margin_rad``), speeds under ``velocity_max_rad_s`` (the joint's,
-else ``default_velocity_rad_s``), and the model's inverse-dynamics torque under
+joints' limits (less ``margin_rad``), speeds under ``velocity_fraction`` of each
+joint's ``velocity_max_rad_s`` (the safety layer stops a run past it, and tracking is
+not exact), else under ``default_velocity_rad_s``, and the model's inverse-dynamics torque under
 ``torque_fraction`` of each joint's limit; then checked on a grid ten times finer (and
 shrunk by 3 % steps until it holds there).
 """
@@ -60,7 +61,7 @@ def _series(x: np.ndarray, n: int, L: int, wl: np.ndarray, q0: np.ndarray, t: np
 
 def excite(cfg, harmonics: int = 4, base_frequency_hz: float = 0.25, samples: int = 80, friction: bool = True,
            margin_rad: float = 0.1, default_velocity_rad_s: float = 3.0, torque_fraction: float = 0.8,
-           seed: int = 0) -> Excitation:
+           velocity_fraction: float = 0.8, seed: int = 0) -> Excitation:
     from scipy.optimize import minimize
 
     from hil.identify import parameter_names, regressor_rows
@@ -72,8 +73,8 @@ def excite(cfg, harmonics: int = 4, base_frequency_hz: float = 0.25, samples: in
     t = np.linspace(0.0, 1.0 / base_frequency_hz, samples, endpoint=False)
     lo = np.array([j.position_min_rad for j in cfg.joints]) + margin_rad
     hi = np.array([j.position_max_rad for j in cfg.joints]) - margin_rad
-    vmax = np.array([j.velocity_max_rad_s if math.isfinite(j.velocity_max_rad_s) else default_velocity_rad_s
-                     for j in cfg.joints])
+    vmax = np.array([velocity_fraction * j.velocity_max_rad_s if math.isfinite(j.velocity_max_rad_s)
+                     else default_velocity_rad_s for j in cfg.joints])
     tmax = torque_fraction * np.array([j.torque_limit_nm for j in cfg.joints])
 
     def condition(x):

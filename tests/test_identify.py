@@ -103,10 +103,15 @@ def test_a_log_too_short_is_one_line(tmp_path):
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "too short to identify from" in r.stderr
 
 
-def test_excite_keeps_the_arm_inside_its_limits_and_beats_a_hand_chosen_series():
+@pytest.mark.parametrize("velocity_max", [None, 1.5])
+def test_excite_keeps_the_arm_inside_its_limits_and_beats_a_hand_chosen_series(velocity_max):
+    """Inside the positions, under 80 % of the torque limits, and under 80 % of a joint's
+    velocity limit where it has one (a tracking error must not take it past the safety
+    layer's), else under 3 rad/s."""
     from hil.config import load_config
     from hil.excite import _series, excite
-    cfg = load_config(CONFIGS / "two_link_excite.toml")
+    limit = [] if velocity_max is None else [f"joints.{i}.velocity_max_rad_s={velocity_max}" for i in (0, 1)]
+    cfg = load_config(CONFIGS / "two_link_excite.toml", limit)
     e = excite(cfg, harmonics=3, samples=40)
     n, L = 2, 3
     wl = 2 * np.pi * e.base_frequency_hz * np.arange(1, L + 1)
@@ -117,8 +122,9 @@ def test_excite_keeps_the_arm_inside_its_limits_and_beats_a_hand_chosen_series()
     assert np.allclose(q[0], cfg.plant.q0_rad) and np.allclose(qd[0], 0.0, atol=1e-12)  # starts at rest
     lo = np.array([j.position_min_rad for j in cfg.joints])
     hi = np.array([j.position_max_rad for j in cfg.joints])
-    assert ((q >= lo) & (q <= hi)).all() and (np.abs(qd) <= 3.0 + 1e-6).all()
-    assert e.max_torque_fraction <= 0.8 + 1e-6 and e.condition_number < 6
+    speed = 3.0 if velocity_max is None else 0.8 * velocity_max
+    assert ((q >= lo) & (q <= hi)).all() and (np.abs(qd) <= speed + 1e-6).all()
+    assert e.max_torque_fraction <= 0.8 + 1e-6 and e.condition_number < (6 if velocity_max is None else 20)
 
 
 def test_validation_on_another_run_and_a_config_that_starts_from_the_estimate(excited, tmp_path):
