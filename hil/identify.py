@@ -204,6 +204,9 @@ def physical_fit(model, Yw: np.ndarray, tw: np.ndarray, a_free: np.ndarray) -> t
 def predict(result: Identification, log, model, window: str | None = None, cutoff_hz: float = 5.0):
     """(t, torque, torque predicted from ``result``, torque source) of ``log``, on the
     filtered signals the fit uses (the fit's own log, or another run of the same arm)."""
+    if list(log.joints) != result.joint_names:
+        raise IdentificationError(f"{log.path}: its joints ({', '.join(log.joints)}) are not the identified arm's "
+                                  f"({', '.join(result.joint_names)})")
     friction = "Fc1" in result.names
     Y, tau, source, names, t = regressor_and_torque(log, model, window, cutoff_hz, friction,
                                                     velocity=result.velocity_source)
@@ -234,6 +237,9 @@ def write_config(result: Identification, config_path, out_path) -> tuple[str, li
 
     config_path, out_path = Path(config_path), Path(out_path)
     cfg = load_config(config_path)
+    if cfg.joint_names != result.joint_names:
+        raise IdentificationError(f"{config_path}: its joints ({', '.join(cfg.joint_names)}) are not the identified "
+                                  f"arm's ({', '.join(result.joint_names)})")
     key = CONTROLLERS[cfg.controller_kind].estimate_key
     if key is None:
         raise IdentificationError(f"{config_path}: controller {cfg.controller_kind!r} takes nothing from an "

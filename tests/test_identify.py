@@ -236,3 +236,24 @@ def test_the_plot_draws_measured_against_predicted_torque(excited, tmp_path):
     assert json.loads(r.stdout)["plot"] == str(out) and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     r = hil("identify", excited, "--plot", tmp_path / "folder")
     assert r.returncode == 2 and "give a .png path" in r.stderr and r.stderr.count("\n") == 1
+
+
+def test_a_log_without_torque_and_another_arm_are_one_line_each(excited, tmp_path):
+    """No torque that varies (PD with zero gains: nothing commanded, nothing reported);
+    a config, or a log to validate on, of another arm (the 6-DOF one's joints)."""
+    from hil.config import load_config
+    from hil.runner import run
+    still = run(load_config(CONFIGS / "two_link_pd.toml", ["controller.kp=0.0", "controller.kd=0.0",
+                                                           "controller.gravity_compensation=false",
+                                                           "loop.duration_s=3.0"]), tmp_path / "still.mcap").log_path
+    r = hil("identify", still)
+    assert r.returncode == 2 and r.stderr == f"hil: {still}: the log has no torque that varies (neither reported " \
+                                             f"nor commanded)\n", r.stderr
+    pytest.importorskip("pinocchio")
+    r = hil("identify", excited, "--write-config", CONFIGS / "arm6_pid_mrac.toml", "--out", tmp_path / "x.toml")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "arm6_pid_mrac.toml: its joints (base_yaw, shoulder_pitch, " in r.stderr
+    assert "are not the identified arm's (shoulder, elbow)" in r.stderr
+    six = run(load_config(CONFIGS / "arm6_pid_mrac.toml", ["loop.duration_s=2.0"]), tmp_path / "six.mcap").log_path
+    r = hil("identify", excited, "--validate", six)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "are not the identified arm's" in r.stderr, r.stderr
