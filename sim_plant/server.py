@@ -10,7 +10,8 @@ Timing contract (the loop cannot see any of this; it only sees frames):
   the start of its tick; with one period it sees what a real MIT driver sends
   (the state at the moment it received the previous command).
 * Realtime: :meth:`serve_realtime` runs in its own thread, keeps plant time
-  equal to wall time, and answers each frame at once with the state at
+  equal to wall time from the host's first frame on (until then the arm rests at
+  ``q0_rad``), and answers each frame at once with the state at
   ``now - feedback_delay_s``.
 """
 from __future__ import annotations
@@ -311,20 +312,29 @@ class PlantServer:
             self.buses[b].deliver()
 
     def serve_realtime(self, stop: threading.Event, idle_s: float = 0.01) -> None:
-        """Realtime service until ``stop`` is set: plant time follows the wall clock.
+        """Realtime service until ``stop`` is set: plant time follows the wall clock
+        from the host's first frame on.
 
-        The plant integrates up to the present whenever a frame arrives (or
-        every ``idle_s`` when none does), so the thread sleeps between frames
-        and leaves the CPU to the loop.
+        Until that frame the arm rests where the config starts it: a host that is slow
+        to begin (its log writer forking, a loaded machine) must not find it falling
+        already, as a plant that ran from its own start would leave it. Then the plant
+        integrates up to the present whenever a frame arrives (or every ``idle_s`` when
+        none does), so the thread sleeps between frames and leaves the CPU to the loop.
         """
-        t0 = time.perf_counter() - self.t
         readers: list[threading.Thread] = []
         recv = (self._merged_receiver(stop, readers) if len(self.buses) > 1
                 else lambda timeout: (0, self.buses[0].recv(timeout)))
+        first = (0, None)
+        while first[1] is None and not stop.is_set():
+            first = recv(idle_s)
+        t0 = time.perf_counter() - self.t
         while not stop.is_set():
-            due = min(self._next_cyclic_s(), self._delayed[0][0] if self._delayed else math.inf)
-            wait = min(idle_s, max(0.0, due - (time.perf_counter() - t0)))
-            b, msg = recv(wait)
+            if first is not None:  # received before the clock started: at plant time 0
+                (b, msg), first = first, None
+            else:
+                due = min(self._next_cyclic_s(), self._delayed[0][0] if self._delayed else math.inf)
+                wait = min(idle_s, max(0.0, due - (time.perf_counter() - t0)))
+                b, msg = recv(wait)
             self.advance_to(time.perf_counter() - t0)
             answer = []
             while msg is not None:  # everything that arrived together is received at one instant

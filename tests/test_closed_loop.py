@@ -5,6 +5,7 @@ import orjson
 import pytest
 from mcap.reader import make_reader
 
+from firmware_bridge.protocols.base import NO_STATE
 from hil.analysis import analyze, read_log
 from hil.config import load_config
 from hil.log import TICK_TOPIC
@@ -167,6 +168,51 @@ def test_realtime_against_the_plant_process_over_slcan(tmp_path):
     if not held:
         pytest.skip(f"tracking not judged: the machine did not keep up ({how})")
     assert max(j["max_error_rad"] for j in m["joints"]) < 0.1  # it tracked, across processes
+
+
+def test_the_realtime_plant_rests_until_the_hosts_first_frame():
+    """A plant served in real time holds the config's start pose until the host speaks
+    (a slow host start must not find the arm falling), and runs on the wall clock from
+    then: the horizontal arm, unpowered, is at q0 after 0.3 s of silence and falls
+    within 0.3 s of the first frame."""
+    import threading
+    import time
+
+    import can
+
+    from firmware_bridge.protocols import PROTOCOLS
+    from sim_plant.attach import build_plant
+
+    cfg = load_config(CONFIGS / "two_link_pd.toml", ["plant.q0_rad=[0.0, 0.0]"])
+    host = can.Bus(interface="inproc", channel="rests-until-spoken-to")
+    device = can.Bus(interface="inproc", channel="rests-until-spoken-to")
+    drivers = [PROTOCOLS[j.protocol].from_params(j.can_id, j.params) for j in cfg.joints]
+    plant = build_plant(cfg, [device])
+    stop = threading.Event()
+    server = threading.Thread(target=plant.serve_realtime, args=(stop,), daemon=True)
+    server.start()
+
+    def shoulder_after_enable() -> float:
+        for msg in drivers[0].enable():
+            host.send(msg)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            msg = host.recv(0.1)
+            fb = drivers[0].parse(msg) if msg is not None else None
+            if fb is not None and fb is not NO_STATE:
+                return fb.position_rad
+        raise AssertionError("no reply")
+
+    try:
+        time.sleep(0.3)
+        assert abs(shoulder_after_enable()) < 1e-3  # resting at q0 = 0 (the reply's quantum is 4e-4 rad)
+        time.sleep(0.3)
+        assert shoulder_after_enable() < -0.05  # the enable commands no torque: it fell
+    finally:
+        stop.set()
+        server.join(5.0)
+        host.shutdown()
+        device.shutdown()
 
 
 def test_hil_sim_serves_a_plant_another_process_drives(tmp_path):
