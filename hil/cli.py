@@ -562,7 +562,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--velocity", choices=("position", "reported"), default="position",
                    help="q' from the position (default: finer than a driver's velocity) or the drivers' reports")
     i.add_argument("--validate", metavar="OTHER_LOG", help="predict a second run's torques: NRMSE per joint")
-    i.add_argument("--write-config", metavar="CONFIG", help="write CONFIG with the estimate as its law's start (a_hat0; PD: gravity_parameters)")
+    i.add_argument("--write-config", metavar="CONFIG",
+                   help="write CONFIG with the estimate as its law's start (a_hat0; PD: gravity_parameters)")
     i.add_argument("--out", help="where --write-config writes")
     i.add_argument("--json", action="store_true", help="print one JSON object")
     i.set_defaults(func=cmd_identify)

@@ -12,15 +12,17 @@ forward and back, ``scipy.signal.filtfilt``, cut-off ``cutoff_hz``), and q'' tha
 q': a driver's position is finer than its velocity (MIT frames: 16 bits against 12;
 the velocity's steps are a slow signal's, an error that does not average out).
 ``velocity = "reported"`` takes the drivers' velocity instead, after the same
-low-pass. The torque is piecewise constant (each held for a period), and taken at each
-sample as the mean of the holds on either side of it. Y is built from the filtered q, q', q'', and then the same filter is applied to the
-torque and to every column of Y (Gautier's parallel filtering): the filtered model is
-then exactly the model of the filtered torque, lag and attenuation alike, where
-filtering the torque alone would not match Y's nonlinear columns (the Coulomb term's
-steep tanh at every velocity reversal above all). The first and last ``edge_s`` of the
-window are dropped (the filter's start-up). The torque is the drivers' reported torque where they report one (varying),
-else the commanded torque after the safety layer; :attr:`Identification.torque_source`
-says which.
+low-pass. Y is built from the filtered q, q', q'', and then the same filter is applied
+to the torque and to every column of Y (Gautier's parallel filtering): the filtered
+model is then exactly the model of the filtered torque, lag and attenuation alike,
+where filtering the torque alone would not match Y's nonlinear columns (the Coulomb
+term's steep tanh at every velocity reversal above all). The first and last ``edge_s``
+of the window are dropped (the filter's start-up).
+
+The torque is the drivers' reported torque where they report one (varying), else the
+commanded torque after the safety layer; :attr:`Identification.torque_source` says
+which. Either is piecewise constant (each held for a period), and is taken at each
+sample as the mean of the holds on either side of it.
 
 The fit is weighted least squares: an ordinary fit first, then each joint's rows
 weighted by 1 / its residual RMS (joints with larger torques do not drown the others).
@@ -30,8 +32,8 @@ weighted residual is minimised over physically consistent arms only
 (:meth:`arm_model.ArmModel.physical_parameters`: links of positive mass and
 non-negative inertia; for a URDF arm, each body's log-Cholesky parameters), friction
 levels non-negative, by scipy's bounded trust-region least squares on the problem's QR
-reduction; the standard errors stay the unconstrained fit's. A regressor whose columns are
-dependent (too short a run, too little excitation) is refused with the parameters
+reduction; the standard errors stay the unconstrained fit's. A regressor whose columns
+are dependent (too short a run, too little excitation) is refused with the parameters
 that cannot be told apart.
 """
 from __future__ import annotations
@@ -100,9 +102,6 @@ def regressor_rows(model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, fricti
         Y = model.regressor(q[k], qd[k], qd[k], qdd[k], friction=friction)
         rows.append(np.hstack([Y, np.diag(np.tanh(qd[k] / model.coulomb_velocity_rad_s))]) if friction else Y)
     return np.stack(rows)
-
-
-VELOCITY_SOURCES = ("position", "reported")
 
 
 def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,

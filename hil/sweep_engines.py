@@ -104,7 +104,7 @@ class DaskEngine(Engine):
     def map(self, sweep: Sweep, points: list[Point], out: Path):
         from dask.distributed import as_completed
 
-        if points and sweep.timeout_s is not None:  # each point a fork: let the forks inherit the imports
+        if points:  # each point a child of its worker: let forks inherit the imports
             self._client.run(_warm_worker, str(sweep.base), points[0].overrides)
         futures = {}
         for point in points:
@@ -127,11 +127,11 @@ class DaskEngine(Engine):
 
 
 def _dask_point(base: str, overrides, log_path: str, keep: str, window, return_log: bool,
-                timeout_s: float | None = None) -> dict:
+                timeout_s: float) -> dict:
     """run_point on a Dask worker; with ``return_log`` the kept log comes back as bytes
-    (written under a worker-local temporary name first). With ``timeout_s`` the point runs
-    in a child process of the worker, killed at the timeout (a worker's thread cannot be
-    stopped, and a hung one would hold the worker for good)."""
+    (written under a worker-local temporary name first). The point runs in a child
+    process of the worker, killed at ``timeout_s`` (a worker's thread cannot be stopped,
+    and a hung one would hold the worker for good)."""
     import tempfile
 
     if not return_log:
@@ -149,9 +149,13 @@ def _warm_worker(base: str, overrides) -> None:
     """One tick of a sweep's first point on this worker, into a file thrown away: the
     modules a point imports as it runs (the simulator, the log's) are then the worker's
     own, and each point forked from it starts without importing them again (about
-    70 ms a point of the main job). Anything that goes wrong is the point's to report."""
+    70 ms a point of the main job). Anything that goes wrong is the point's to report.
+    A daemonic worker's points are fresh interpreters, which inherit nothing: no warm-up."""
+    import multiprocessing as mp
     import tempfile
 
+    if mp.current_process().daemon:
+        return
     with tempfile.TemporaryDirectory() as tmp:
         try:
             run_point(base, (*overrides, "loop.duration_s=1e-3", "faults=[]"), str(Path(tmp) / "warm.mcap"), "none")
@@ -159,14 +163,12 @@ def _warm_worker(base: str, overrides) -> None:
             pass
 
 
-def _bounded(timeout_s: float | None, *args) -> dict:
-    """run_point(*args) here, or with ``timeout_s`` in a child process killed past it:
-    forked by pebble (not a daemon: the run may start processes of its own), or, from a
-    daemonic worker (Dask's default, which may not fork children through
-    multiprocessing), a fresh interpreter running this module (about half a second more
-    a point: ``DASK_DISTRIBUTED__WORKER__DAEMON=False`` on the workers avoids it)."""
-    if timeout_s is None:
-        return run_point(*args)
+def _bounded(timeout_s: float, *args) -> dict:
+    """run_point(*args) in a child process killed past ``timeout_s``: forked by pebble
+    (not a daemon: the run may start processes of its own), or, from a daemonic worker
+    (Dask's default, which may not fork children through multiprocessing), a fresh
+    interpreter running this module (about half a second more a point:
+    ``DASK_DISTRIBUTED__WORKER__DAEMON=False`` on the workers avoids it)."""
     import multiprocessing as mp
 
     if mp.current_process().daemon:
