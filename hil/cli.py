@@ -18,6 +18,7 @@ from firmware_bridge.transport import BusOpenError
 from hil.analysis import LogError, analyze
 from hil.config import ConfigError, load_config, run_overrides
 from hil.errors import InputError, LogLost, RunStopped
+from hil.identify import CUTOFF_HZ, DERIVATIVE_CUTOFF_HZ, MAX_CONDITION
 
 
 def _fmt(x, spec: str) -> str:
@@ -286,19 +287,20 @@ def cmd_identify(args) -> int:
     except ConfigError as e:
         raise LogError(f"{args.log}: its stored config does not build the arm model: {e}") from None
     result = identify(log, model, args.window, args.cutoff_hz, args.friction, velocity=args.velocity,
-                      physical=args.physical)
+                      physical=args.physical, derivative_cutoff_hz=args.derivative_cutoff_hz,
+                      max_condition=args.max_condition)
     out = result.as_dict()
     if args.validate:
         from hil.identify import validate
 
-        out["validation"] = validate(result, read_log(args.validate), model, None, args.cutoff_hz)
+        out["validation"] = validate(result, read_log(args.validate), model)
     if args.plot:
         from hil.identify import predict
         from hil.plots import plot_identification
 
-        panels = [("fit", *predict(result, log, model, args.window, args.cutoff_hz)[:3])]
+        panels = [("fit", *predict(result, log, model, args.window)[:3])]
         if args.validate:
-            panels.append(("validation", *predict(result, read_log(args.validate), model, None, args.cutoff_hz)[:3]))
+            panels.append(("validation", *predict(result, read_log(args.validate), model)[:3]))
         out["plot"] = str(plot_identification(panels, list(log.joints), args.plot))
     if args.write_config:
         from hil.identify import write_config
@@ -553,8 +555,14 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("log", help="MCAP log written by hil run (an exciting run: configs/two_link_excite.toml)")
     i.add_argument("--window", help="A:B seconds of run time to use (default: all)")
     i.add_argument("--friction", action="store_true", help="also identify viscous and Coulomb friction per joint")
-    i.add_argument("--cutoff-hz", type=float, default=5.0,
-                   help="the zero-phase low-pass before differentiating (default 5 Hz)")
+    i.add_argument("--cutoff-hz", type=float, default=CUTOFF_HZ,
+                   help=f"the parallel filter on torque and regressor, decimated after it (default {CUTOFF_HZ:g} Hz: "
+                        "at least twice the excitation's top harmonic)")
+    i.add_argument("--derivative-cutoff-hz", type=float, default=DERIVATIVE_CUTOFF_HZ,
+                   help=f"the zero-phase low-pass on q before differentiating (default {DERIVATIVE_CUTOFF_HZ:g} Hz: "
+                        "about 8x --cutoff-hz)")
+    i.add_argument("--max-condition", type=float, default=MAX_CONDITION,
+                   help=f"refuse a run whose regressor's condition number is larger (default {MAX_CONDITION:g})")
     i.add_argument("--plot", metavar="PNG", help="draw measured against predicted torque (the fit's run and "
                                                  "--validate's) into PNG (the plot extra)")
     i.add_argument("--physical", action="store_true",

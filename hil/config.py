@@ -406,7 +406,9 @@ def _plant(t: Table, n: int, joint_names: list[str], source: Path) -> PlantConfi
                                             "empty: none")
         if list(axes) != sorted(set(axes)):  # the task coordinates, trajectories and logged axes follow this order
             raise t.error("task_axes", f"give distinct axes in x, y, z order (e.g. \"xz\"), got {axes!r}")
-        urdf = UrdfSpec(path if path.is_absolute() else source.parent / path, joint_names,
+        path = (path if path.is_absolute() else source.parent / path).resolve()
+        t.resolved["urdf"] = str(path)  # as used: the log's config rebuilds the arm wherever the log is read
+        urdf = UrdfSpec(path, joint_names,
                         t.per_joint("viscous", n, None, min=0.0, unit="N·m·s/rad",
                                     doc="each joint's viscous friction; none: the URDF's <dynamics damping>"),
                         t.per_joint("coulomb", n, None, min=0.0, unit="N·m",

@@ -7,17 +7,28 @@ With the logged q, q' and the torque, the rigid-body model is linear in its para
 
 (:meth:`arm_model.ArmModel.regressor` with q_r' = q', q_r'' = q''; ``friction`` adds
 the viscous columns D and the Coulomb columns F_c, the plant's own tanh-smoothed form).
-q' is the derivative of q after a zero-phase low-pass (a 4th-order Butterworth run
-forward and back, ``scipy.signal.filtfilt``, cut-off ``cutoff_hz``), and q'' that of
-q': a driver's position is finer than its velocity (MIT frames: 16 bits against 12;
-the velocity's steps are a slow signal's, an error that does not average out).
-``velocity = "reported"`` takes the drivers' velocity instead, after the same
-low-pass. Y is built from the filtered q, q', q'', and then the same filter is applied
-to the torque and to every column of Y (Gautier's parallel filtering): the filtered
-model is then exactly the model of the filtered torque, lag and attenuation alike,
-where filtering the torque alone would not match Y's nonlinear columns (the Coulomb
-term's steep tanh at every velocity reversal above all). The first and last ``edge_s``
-of the window are dropped (the filter's start-up).
+Two filters, as in Gautier's method (Gautier 1997; Khalil and Dombre, ch. 12):
+
+* **Differentiation.** q is low-passed zero-phase (a 4th-order Butterworth run forward
+  and back, ``scipy.signal.filtfilt``) at ``derivative_cutoff_hz``, well above the
+  motion's band, so that Y built from it is Y of the motion; q' is its central
+  difference and q'' its second difference, which over a driver's held torque is
+  exactly the mean of the two holds around the sample (the torque's rule below). The
+  position is differentiated, not the drivers' velocity: it is finer (MIT frames: 16
+  bits against 12; the velocity's steps are a slow signal's, an error that does not
+  average out). ``velocity = "reported"`` takes the drivers' velocity instead.
+* **Parallel filtering and decimation.** The same low-pass at ``cutoff_hz`` then runs
+  over the torque and over every column of Y, and both are kept at every
+  ``decimation``-th sample, the cut-off at 0.8 of the new Nyquist frequency. The
+  filtered model is exactly the model of the filtered torque for any cut-off (Y's
+  columns are nonlinear in q and q': filtering its inputs alone would not give it), so
+  this filter sets only what noise is left, not a bias. Decimated, the residual is
+  close to white, which the standard errors assume: at the full rate its samples are
+  correlated over 1 / ``cutoff_hz``, and standard errors from them were 5-30 times too
+  small. The derivative filter must sit well above this one (by 8x at the defaults):
+  the fit sees Y through both filters and the torque through this one only.
+
+The first and last ``edge_s`` of the window are dropped (the filters' start-up).
 
 The torque is the drivers' reported torque where they report one (varying), else the
 commanded torque after the safety layer; :attr:`Identification.torque_source` says
@@ -26,8 +37,8 @@ sample as the mean of the holds on either side of it.
 
 The fit is weighted least squares: an ordinary fit first, then each joint's rows
 weighted by 1 / its residual RMS (joints with larger torques do not drown the others).
-Standard errors come from the weighted residual's variance and (Y^T W Y)^-1; the
-condition number is that of Y with unit-norm columns. With ``physical`` the same
+Standard errors come from the weighted residual's variance and (Y^T W Y)^-1 on the
+decimated rows; the condition number is that of Y with unit-norm columns. With ``physical`` the same
 weighted residual is minimised over physically consistent arms only
 (:meth:`arm_model.ArmModel.physical_parameters`: links of positive mass and
 non-negative inertia; for a URDF arm, each body's log-Cholesky parameters), friction
@@ -58,8 +69,10 @@ class Identification:
     residual_rms_nm: np.ndarray  # per joint
     joint_names: list[str]
     torque_source: str  # "measured" (the drivers' reports) or "commanded"
-    samples: int
+    samples: int  # after decimation
     velocity_source: str  # "position" (q' from the position) or "reported" (the drivers')
+    cutoff_hz: float  # the parallel filter's
+    derivative_cutoff_hz: float
     true: np.ndarray | None = None  # hil.true_parameters, when the log is a simulated run's
     #: with --physical: one arm the estimate is exactly (PhysicalParameters.describe), else None
     physical: dict[str, float] | None = None
@@ -77,6 +90,7 @@ class Identification:
             rows.append(row)
         return {"parameters": rows, "condition_number": self.condition_number, "torque_source": self.torque_source,
                 "velocity_source": self.velocity_source, "samples": self.samples,
+                "cutoff_hz": self.cutoff_hz, "derivative_cutoff_hz": self.derivative_cutoff_hz,
                 "fit": "physical" if self.physical is not None else "weighted least squares",
                 **({"physical_arm": self.physical} if self.physical is not None else {}),
                 "residual_rms_nm": dict(zip(self.joint_names, map(float, self.residual_rms_nm)))}
@@ -104,10 +118,35 @@ def regressor_rows(model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, fricti
     return np.stack(rows)
 
 
-def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,
-                         edge_s: float = 0.5, velocity: str = "position"):
+#: the parallel filter's cut-off and the derivative filter's (hil identify's defaults)
+CUTOFF_HZ, DERIVATIVE_CUTOFF_HZ = 2.5, 20.0
+#: a regressor worse conditioned is refused: hil excite's series reach 3-11, a single
+#: sine on one joint of the 2-link arm 400-1600, an arm at rest 10^4 and more
+MAX_CONDITION = 100.0
+
+
+def decimation(rate_hz: float, cutoff_hz: float) -> int:
+    """Keep every n-th sample after the parallel filter: its cut-off at 0.8 of the new
+    Nyquist frequency (as Gautier's and MATLAB's ``decimate``)."""
+    return max(1, int(rate_hz * 0.4 / cutoff_hz))
+
+
+def second_difference(q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """q'' on the (possibly uneven) sample times t: over piecewise-constant torque, the
+    mean of the two holds around each sample; the end samples copy their neighbours'."""
+    h = np.diff(t)[:, None]
+    qdd = np.empty_like(q)
+    qdd[1:-1] = 2.0 * ((q[2:] - q[1:-1]) / h[1:] - (q[1:-1] - q[:-2]) / h[:-1]) / (h[1:] + h[:-1])
+    qdd[0], qdd[-1] = qdd[1], qdd[-2]
+    return qdd
+
+
+def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float = CUTOFF_HZ,
+                         friction: bool = False, edge_s: float = 0.5, velocity: str = "position",
+                         derivative_cutoff_hz: float = DERIVATIVE_CUTOFF_HZ):
     """(Y (samples, n, p), tau (samples, n), torque source, parameter names, t (samples,))
-    of a log, as the fit uses them: filtered, q'' differentiated, the filter's ends dropped."""
+    of a log, as the fit uses them: both filters run, the filters' ends dropped; at the
+    log's rate (the fit decimates them, :func:`decimation`)."""
     from hil.analysis import parse_window
 
     js, cmd = log.topics["/joint_state"], log.topics["/command"]
@@ -119,8 +158,12 @@ def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float
     if len(t) < 10:
         raise IdentificationError(f"{log.path}: {len(t)} ticks in the window: too short to identify from")
     rate = 1.0 / float(np.median(np.diff(t)))
-    if not 0 < cutoff_hz < 0.5 * rate:
-        raise IdentificationError(f"--cutoff-hz {cutoff_hz:g}: must lie between 0 and half the rate ({0.5 * rate:g} Hz)")
+    if not 0 < derivative_cutoff_hz < 0.5 * rate:
+        raise IdentificationError(f"--derivative-cutoff-hz {derivative_cutoff_hz:g}: must lie between 0 and half "
+                                  f"the log's rate ({0.5 * rate:g} Hz)")
+    if not 0 < cutoff_hz < derivative_cutoff_hz:
+        raise IdentificationError(f"--cutoff-hz {cutoff_hz:g}: must lie between 0 and --derivative-cutoff-hz "
+                                  f"{derivative_cutoff_hz:g} (well below it: the fit sees Y through both filters)")
     varies = np.ptp(measured, axis=0) > 0
     torque, source = (measured, "measured") if varies.all() else (cmd["torque_nm"][keep], "commanded")
     # A driver holds each torque for a period: the state's instant lies between two holds,
@@ -139,9 +182,12 @@ def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float
     if len(t) <= 2 * edge + model.n * 10:
         raise IdentificationError(f"{log.path}: {len(t) / rate:.2f} s in the window: too short to identify from "
                                   f"(the filter's {edge_s:g} s at each end are dropped)")
-    q = _lowpass(q, cutoff_hz, rate)
-    qd = np.gradient(q, t, axis=0) if velocity == "position" else _lowpass(qd, cutoff_hz, rate)
-    qdd = np.gradient(qd, t, axis=0)
+    q = _lowpass(q, derivative_cutoff_hz, rate)
+    if velocity == "position":
+        qd, qdd = np.gradient(q, t, axis=0), second_difference(q, t)
+    else:
+        qd = _lowpass(qd, derivative_cutoff_hz, rate)
+        qdd = np.gradient(qd, t, axis=0)
     # Parallel filtering: the same filter on the torque and on every column of Y, so that
     # filtered torque = filtered Y a holds exactly for the linear model (Y's columns are
     # nonlinear in q and q': filtering their inputs alone would not give it).
@@ -151,11 +197,14 @@ def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float
     return Y[sl], torque[sl], source, parameter_names(model, friction), t[sl]
 
 
-def identify(log, model, window: str | None = None, cutoff_hz: float = 5.0, friction: bool = False,
-             edge_s: float = 0.5, max_condition: float = 1e6, velocity: str = "position",
-             physical: bool = False) -> Identification:
+def identify(log, model, window: str | None = None, cutoff_hz: float = CUTOFF_HZ, friction: bool = False,
+             edge_s: float = 0.5, max_condition: float = MAX_CONDITION, velocity: str = "position",
+             physical: bool = False, derivative_cutoff_hz: float = DERIVATIVE_CUTOFF_HZ) -> Identification:
     """The parameters of ``model`` (the log's arm model) from ``log`` (:class:`hil.log_reader.Log`)."""
-    Y, tau, source, names, _ = regressor_and_torque(log, model, window, cutoff_hz, friction, edge_s, velocity)
+    Y, tau, source, names, t = regressor_and_torque(log, model, window, cutoff_hz, friction, edge_s, velocity,
+                                                    derivative_cutoff_hz)
+    n = decimation(1.0 / float(np.median(np.diff(t))), cutoff_hz)
+    Y, tau = Y[::n], tau[::n]
     flat_Y, flat_tau = Y.reshape(-1, Y.shape[2]), tau.reshape(-1)
     _check_rank(log, flat_Y, names, max_condition)
     a0 = np.linalg.lstsq(flat_Y, flat_tau, rcond=None)[0]
@@ -171,7 +220,7 @@ def identify(log, model, window: str | None = None, cutoff_hz: float = 5.0, fric
         a, arm = physical_fit(model, Yw, tw, a)
     residual = np.sqrt(np.mean((tau - Y @ a) ** 2, axis=0))
     return Identification(names, a, np.sqrt(np.diag(cov)), _condition(flat_Y), residual, list(log.joints), source,
-                          len(tau), velocity, _true(log, names, model), arm)
+                          len(tau), velocity, cutoff_hz, derivative_cutoff_hz, _true(log, names, model), arm)
 
 
 def physical_fit(model, Yw: np.ndarray, tw: np.ndarray, a_free: np.ndarray) -> tuple[np.ndarray, dict]:
@@ -200,24 +249,26 @@ def physical_fit(model, Yw: np.ndarray, tw: np.ndarray, a_free: np.ndarray) -> t
     return full(sol.x), arm
 
 
-def predict(result: Identification, log, model, window: str | None = None, cutoff_hz: float = 5.0):
+def predict(result: Identification, log, model, window: str | None = None):
     """(t, torque, torque predicted from ``result``, torque source) of ``log``, on the
-    filtered signals the fit uses (the fit's own log, or another run of the same arm)."""
+    filtered signals the fit uses, at the log's rate (the fit's own log, or another run
+    of the same arm)."""
     if list(log.joints) != result.joint_names:
         raise IdentificationError(f"{log.path}: its joints ({', '.join(log.joints)}) are not the identified arm's "
                                   f"({', '.join(result.joint_names)})")
     friction = "Fc1" in result.names
-    Y, tau, source, names, t = regressor_and_torque(log, model, window, cutoff_hz, friction,
-                                                    velocity=result.velocity_source)
+    Y, tau, source, names, t = regressor_and_torque(log, model, window, result.cutoff_hz, friction,
+                                                    velocity=result.velocity_source,
+                                                    derivative_cutoff_hz=result.derivative_cutoff_hz)
     if names != result.names:
         raise IdentificationError(f"{log.path}: its arm's parameters ({', '.join(names)}) are not the estimate's")
     return t, tau, Y @ result.estimate, source
 
 
-def validate(result: Identification, other, model, window: str | None = None, cutoff_hz: float = 5.0) -> dict:
+def validate(result: Identification, other, model, window: str | None = None) -> dict:
     """Per joint NRMSE of the torques of ``other`` (a second log) predicted from ``result``:
     RMS(tau - Y a) / the standard deviation of tau, on the same filtered signals."""
-    _, tau, tau_hat, source = predict(result, other, model, window, cutoff_hz)
+    _, tau, tau_hat, source = predict(result, other, model, window)
     nrmse = np.sqrt(np.mean((tau - tau_hat) ** 2, axis=0)) / np.maximum(np.std(tau, axis=0), 1e-12)
     return {"log": str(other.path), "torque_source": source, "nrmse": dict(zip(other.joints, map(float, nrmse)))}
 
@@ -280,10 +331,12 @@ def _check_rank(log, Y: np.ndarray, names: list[str], max_condition: float) -> N
     scaled = Y / norms
     _, s, vt = np.linalg.svd(scaled, full_matrices=False)
     if s[-1] == 0 or s[0] / s[-1] > max_condition:
-        mixed = [n for n, v in zip(names, vt[-1]) if abs(v) > 0.1]
+        weak = vt[s * max_condition < s[0]]  # every direction past the limit, not the weakest alone
+        mixed = [n for n, v in zip(names, np.abs(weak).max(axis=0)) if v > 0.1]
         raise IdentificationError(f"{log.path}: the regressor's condition number is "
                                   f"{s[0] / s[-1] if s[-1] else float('inf'):.3g} (limit {max_condition:g}): "
-                                  f"{', '.join(mixed)} cannot be told apart in this run; excite it more")
+                                  f"{', '.join(mixed)} cannot be told apart in this run; excite it more "
+                                  f"(hil excite), or raise --max-condition")
 
 
 def _true(log, names: list[str], model) -> np.ndarray | None:
@@ -319,7 +372,8 @@ def format_identification(r: Identification) -> str:
                   if name.endswith(".mass")]
         lines.append("physically consistent: one arm with exactly these parameters has masses " + ", ".join(masses)
                      + " (the masses alone are not identified; --json: its centres of mass and inertias)")
-    lines.append(f"condition number {r.condition_number:.3g}; {r.samples} samples; torque: {r.torque_source}; "
+    lines.append(f"condition number {r.condition_number:.3g}; {r.samples} samples (decimated after the "
+                 f"{r.cutoff_hz:g} Hz filter); torque: {r.torque_source}; "
                  f"velocity: {'from the position' if r.velocity_source == 'position' else 'reported'}")
     lines.append("residual torque RMS [N·m]  " + "  ".join(f"{k} {v:.4g}" for k, v in d["residual_rms_nm"].items()))
     return "\n".join(lines)

@@ -45,8 +45,8 @@ def _errors(out: dict) -> dict:
 def test_the_shipped_excitation_identifies_the_arm(excited, excited_noise_free, drivers, bound):
     """The issue's targets, 20 s of hil excite's series in lockstep: every parameter
     (friction included) within 3 % of the arm's own through the MIT drivers' quantised
-    replies, within 1 % noise-free (an HSP board's float32 frames). Measured here: 1.3 %
-    (a4) and 0.98 % (D1) at most."""
+    replies, within 1 % noise-free (an HSP board's float32 frames). Measured here: 1.01 %
+    (D1) and 0.084 % (Fc2) at most."""
     r = hil("identify", excited if drivers == "mit" else excited_noise_free, "--friction", "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
@@ -84,15 +84,26 @@ def test_the_fit_uses_commanded_torque_where_the_drivers_report_none(excited):
     assert abs(r.estimate[4] - r.true[4]) / r.true[4] < 0.01  # a5: the shoulder's gravity term
 
 
-def test_a_run_that_excites_nothing_is_refused_naming_the_parameters(tmp_path):
+def test_a_single_sine_on_one_joint_is_refused_naming_the_parameters(tmp_path):
+    """The issue's poorly exciting run: the shoulder alone on one sine, the elbow held.
+    With q2 fixed, H11 = a1 + 2 a3 cos q2 + a2 is one number: a1, a2 and a3 cannot be
+    told apart (condition number about 600 against the shipped series' 4). An arm at rest
+    is refused too, naming its gravity terms."""
     from hil.config import load_config
     from hil.runner import run
+    sine = run(load_config(CONFIGS / "two_link_excite.toml", [
+        "loop.duration_s=10", "trajectory={kind='sine', amplitude_rad=[0.5, 0.0], frequency_hz=0.5}"]),
+        tmp_path / "sine.mcap")
+    r = hil("identify", sine.log_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "a1, a2, a3 cannot be told apart in this run" in r.stderr and "(limit 100)" in r.stderr, r.stderr
+    assert hil("identify", sine.log_path, "--max-condition", "1e4").returncode == 0  # the user's call
     zeros = "[[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]"
     still = run(load_config(CONFIGS / "two_link_excite.toml", ["loop.duration_s=3", f"trajectory.a={zeros}",
                                                               f"trajectory.b={zeros}"]), tmp_path / "s.mcap")
     r = hil("identify", still.log_path)
     assert r.returncode == 2 and r.stderr.count("\n") == 1
-    assert "cannot be told apart in this run" in r.stderr or "does not excite" in r.stderr, r.stderr
+    assert "a5, a6, a7, a8 cannot be told apart in this run" in r.stderr, r.stderr
 
 
 def test_a_log_too_short_is_one_line(tmp_path):
@@ -101,6 +112,9 @@ def test_a_log_too_short_is_one_line(tmp_path):
     short = run(load_config(CONFIGS / "two_link_excite.toml", ["loop.duration_s=0.5"]), tmp_path / "s.mcap")
     r = hil("identify", short.log_path)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "too short to identify from" in r.stderr
+    r = hil("identify", short.log_path, "--cutoff-hz", "30")  # the parallel filter above the derivative one
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert "--cutoff-hz 30: must lie between 0 and --derivative-cutoff-hz 20" in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("velocity_max", [None, 1.5])
@@ -257,3 +271,28 @@ def test_a_log_without_torque_and_another_arm_are_one_line_each(excited, tmp_pat
     six = run(load_config(CONFIGS / "arm6_pid_mrac.toml", ["loop.duration_s=2.0"]), tmp_path / "six.mcap").log_path
     r = hil("identify", excited, "--validate", six)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "are not the identified arm's" in r.stderr, r.stderr
+
+
+def test_the_6dof_arm_from_its_shipped_excitation_with_honest_standard_errors(tmp_path):
+    """configs/arm6_excite.toml (hil excite's series on arm6_sim.toml's arm, the AK and
+    DM4310 drivers' quantised replies), identified from a log outside configs/ (the
+    stored config names the URDF as used). The standard errors hold the errors: median
+    |estimate - true| / std error 1.26 measured (0.67 for exact Gaussian errors; 9.6
+    before the decimation and the separate derivative filter), the largest 5.3. Not the
+    issue's target: of the 31 parameters under 10 % uncertainty, 2 are more than 5 % off
+    (forearm.mx 8.7 %, 5.3 standard errors; wrist1.Izz+ 7.6 %, 1.1): docs/identify.md."""
+    from hil.config import load_config
+    from hil.runner import run
+    pytest.importorskip("pinocchio")
+    log = run(load_config(CONFIGS / "arm6_excite.toml"), tmp_path / "arm6_excite.mcap").log_path
+    r = hil("identify", log, "--friction", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["condition_number"] < 15 and (out["cutoff_hz"], out["derivative_cutoff_hz"]) == (2.5, 20.0)
+    rows = [p for p in out["parameters"] if p["true"] != 0]
+    assert len(rows) == 48
+    z = np.array([abs(p["estimate"] - p["true"]) / p["std_error"] for p in rows])
+    assert np.median(z) < 2 and z.max() < 6, sorted(z)[-5:]
+    sure = [p for p in rows if p["relative_uncertainty"] < 0.01]  # the arm's large terms: within 2 %
+    assert len(sure) >= 20 and all(p["relative_error"] < 0.02 for p in sure), \
+        [(p["name"], p["relative_error"]) for p in sure if p["relative_error"] >= 0.02]

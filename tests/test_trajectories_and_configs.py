@@ -76,6 +76,8 @@ def test_every_shipped_config_runs_and_tracks(name, tmp_path):
             # How closely a realtime run tracks depends on how loaded the machine is (late
             # ticks are late torques); the tight tracking claims are tested in lockstep.
             assert (j.get("max_error_rad") or j.get("max_error_m")) < 0.15, (name, j)
+        elif name == "arm6_excite.toml":  # an excitation under PD, for test_identify.py: it need not settle
+            assert j["max_error_rad"] < 0.15, (name, j)
         elif name not in ("arm6_sim.toml", "arm6_pid_mrac.toml"):  # friction-limited wrists: test_urdf_config.py
             assert j["settling_time_s"] is not None, (name, j)
 
