@@ -24,8 +24,9 @@ Two filters, as in Gautier's method (Gautier 1997; Khalil and Dombre, ch. 12):
   columns are nonlinear in q and q': filtering its inputs alone would not give it), so
   this filter sets only what noise is left, not a bias. Decimated, the residual is
   close to white, which the standard errors assume: at the full rate its samples are
-  correlated over 1 / ``cutoff_hz``, and standard errors from them were 5-30 times too
-  small. The derivative filter must sit well above this one (by 8x at the defaults):
+  correlated over 1 / ``cutoff_hz`` (standard errors from them put the median error at
+  8.5-9.8 of them on docs/identify.md's runs, 1.1-1.8 decimated, 0.67 for honest
+  Gaussian errors). The derivative filter must sit well above this one (by 8x at the defaults):
   the fit sees Y through both filters and the torque through this one only.
 
 The first and last ``edge_s`` of the window are dropped (the filters' start-up).
@@ -38,8 +39,8 @@ sample as the mean of the holds on either side of it.
 The fit is weighted least squares: an ordinary fit first, then each joint's rows
 weighted by 1 / its residual RMS (joints with larger torques do not drown the others).
 Standard errors come from the weighted residual's variance and (Y^T W Y)^-1 on the
-decimated rows; the condition number is that of Y with unit-norm columns. With ``physical`` the same
-weighted residual is minimised over physically consistent arms only
+decimated rows; the condition number is that of Y with unit-norm columns. With
+``physical`` the same weighted residual is minimised over physically consistent arms only
 (:meth:`arm_model.ArmModel.physical_parameters`: links of positive mass and
 non-negative inertia; for a URDF arm, each body's log-Cholesky parameters), friction
 levels non-negative, by scipy's bounded trust-region least squares on the problem's QR
@@ -205,6 +206,10 @@ def identify(log, model, window: str | None = None, cutoff_hz: float = CUTOFF_HZ
                                                     derivative_cutoff_hz)
     n = decimation(1.0 / float(np.median(np.diff(t))), cutoff_hz)
     Y, tau = Y[::n], tau[::n]
+    if Y.shape[0] * Y.shape[1] < 3 * Y.shape[2]:  # fewer rows than this leave the residual's variance unknown
+        raise IdentificationError(f"{log.path}: {len(tau)} samples after the {cutoff_hz:g} Hz filter's decimation, "
+                                  f"for {Y.shape[2]} parameters: too short to identify from (run longer, or raise "
+                                  f"--cutoff-hz)")
     flat_Y, flat_tau = Y.reshape(-1, Y.shape[2]), tau.reshape(-1)
     _check_rank(log, flat_Y, names, max_condition)
     a0 = np.linalg.lstsq(flat_Y, flat_tau, rcond=None)[0]

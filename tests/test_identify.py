@@ -115,6 +115,10 @@ def test_a_log_too_short_is_one_line(tmp_path):
     r = hil("identify", short.log_path, "--cutoff-hz", "30")  # the parallel filter above the derivative one
     assert r.returncode == 2 and r.stderr.count("\n") == 1
     assert "--cutoff-hz 30: must lie between 0 and --derivative-cutoff-hz 20" in r.stderr, r.stderr
+    decimated = run(load_config(CONFIGS / "two_link_excite.toml", ["loop.duration_s=2.2"]), tmp_path / "d.mcap")
+    r = hil("identify", decimated.log_path, "--friction")  # 1.2 s kept: 8 samples at 6.25/s, 16 rows, 12 parameters
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert "8 samples after the 2.5 Hz filter's decimation, for 12 parameters: too short" in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("velocity_max", [None, 1.5])
