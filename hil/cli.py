@@ -289,6 +289,8 @@ def cmd_identify(args) -> int:
     result = identify(log, model, args.window, args.cutoff_hz, args.friction, velocity=args.velocity,
                       physical=args.physical, derivative_cutoff_hz=args.derivative_cutoff_hz,
                       max_condition=args.max_condition)
+    for warning in result.warnings:
+        print(f"hil: warning: {warning}", file=sys.stderr)
     out = result.as_dict()
     if args.validate:
         from hil.identify import validate

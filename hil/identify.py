@@ -50,7 +50,7 @@ that cannot be told apart.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -77,6 +77,8 @@ class Identification:
     true: np.ndarray | None = None  # hil.true_parameters, when the log is a simulated run's
     #: with --physical: one arm the estimate is exactly (PhysicalParameters.describe), else None
     physical: dict[str, float] | None = None
+    #: what the filters do to this run's excitation that may cost accuracy (filter_warnings)
+    warnings: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict:
         rows = []
@@ -94,7 +96,8 @@ class Identification:
                 "cutoff_hz": self.cutoff_hz, "derivative_cutoff_hz": self.derivative_cutoff_hz,
                 "fit": "physical" if self.physical is not None else "weighted least squares",
                 **({"physical_arm": self.physical} if self.physical is not None else {}),
-                "residual_rms_nm": dict(zip(self.joint_names, map(float, self.residual_rms_nm)))}
+                "residual_rms_nm": dict(zip(self.joint_names, map(float, self.residual_rms_nm))),
+                "warnings": self.warnings}
 
 
 def _lowpass(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
@@ -130,6 +133,27 @@ def decimation(rate_hz: float, cutoff_hz: float) -> int:
     """Keep every n-th sample after the parallel filter: its cut-off at 0.8 of the new
     Nyquist frequency (as Gautier's and MATLAB's ``decimate``)."""
     return max(1, int(rate_hz * 0.4 / cutoff_hz))
+
+
+def filter_warnings(log, cutoff_hz: float, derivative_cutoff_hz: float) -> list[str]:
+    """The filter settings that cost a run accuracy, one line each: a derivative filter
+    under 8x the parallel one (Y then sees the motion through both; on the 6-DOF arm at
+    4x, 5 to 7 parameters more than 5 % off against 0 to 1 at 8x), and for a ``fourier``
+    excitation a parallel filter under twice its top harmonic (the fit loses excitation)."""
+    out = []
+    if derivative_cutoff_hz < 8 * cutoff_hz:
+        out.append(f"--derivative-cutoff-hz {derivative_cutoff_hz:g} is under 8x --cutoff-hz {cutoff_hz:g}: "
+                   f"the fit sees the motion through both filters and the torque through one (a bias)")
+    traj = log.config.get("trajectory", {})
+    if traj.get("kind") == "fourier":
+        size = np.abs(np.asarray(traj["a"], dtype=float)) + np.abs(np.asarray(traj["b"], dtype=float))
+        used = np.flatnonzero(size.max(axis=0))
+        top_hz = float(traj["base_frequency_hz"]) * (used[-1] + 1) if len(used) else 0.0
+        if cutoff_hz < 2 * top_hz:
+            out.append(f"--cutoff-hz {cutoff_hz:g} is under twice the excitation's top harmonic ({top_hz:g} Hz): "
+                       f"the fit loses part of the excitation (give at least {2 * top_hz:g}, and "
+                       f"--derivative-cutoff-hz 8x that)")
+    return out
 
 
 def second_difference(q: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -225,7 +249,8 @@ def identify(log, model, window: str | None = None, cutoff_hz: float = CUTOFF_HZ
         a, arm = physical_fit(model, Yw, tw, a)
     residual = np.sqrt(np.mean((tau - Y @ a) ** 2, axis=0))
     return Identification(names, a, np.sqrt(np.diag(cov)), _condition(flat_Y), residual, list(log.joints), source,
-                          len(tau), velocity, cutoff_hz, derivative_cutoff_hz, _true(log, names, model), arm)
+                          len(tau), velocity, cutoff_hz, derivative_cutoff_hz, _true(log, names, model), arm,
+                          filter_warnings(log, cutoff_hz, derivative_cutoff_hz))
 
 
 def physical_fit(model, Yw: np.ndarray, tw: np.ndarray, a_free: np.ndarray) -> tuple[np.ndarray, dict]:

@@ -300,3 +300,24 @@ def test_the_6dof_arm_from_its_shipped_excitation_with_honest_standard_errors(tm
     sure = [p for p in rows if p["relative_uncertainty"] < 0.01]  # the arm's large terms: within 2 %
     assert len(sure) >= 20 and all(p["relative_error"] < 0.02 for p in sure), \
         [(p["name"], p["relative_error"]) for p in sure if p["relative_error"] >= 0.02]
+
+
+def test_filters_that_cut_the_excitation_are_warned_of(tmp_path):
+    """The shipped series at twice its speed (top harmonic 2 Hz): the 2.5 Hz default cuts
+    into it (a4 12 % off through the MIT drivers, measured) and hil identify says so on
+    stderr, with what to give; at 4 Hz and 32 Hz it is quiet (a4 3.3 %). A derivative
+    filter under 8x the parallel one is warned of for any run."""
+    from hil.config import load_config
+    from hil.runner import run
+    fast = run(load_config(CONFIGS / "two_link_excite.toml", ["loop.duration_s=10", "trajectory.base_frequency_hz=0.5"]),
+               tmp_path / "fast.mcap").log_path
+    r = hil("identify", fast, "--friction", "--json")
+    assert r.returncode == 0, r.stderr
+    assert r.stderr == ("hil: warning: --cutoff-hz 2.5 is under twice the excitation's top harmonic (2 Hz): the fit "
+                        "loses part of the excitation (give at least 4, and --derivative-cutoff-hz 8x that)\n")
+    assert json.loads(r.stdout)["warnings"] == [r.stderr[len("hil: warning: "):-1]]
+    good = hil("identify", fast, "--friction", "--cutoff-hz", "4", "--derivative-cutoff-hz", "32", "--json")
+    assert good.returncode == 0 and good.stderr == "" and json.loads(good.stdout)["warnings"] == []
+    assert max(_errors(json.loads(good.stdout)).values()) < 0.05
+    both = hil("identify", fast, "--friction", "--cutoff-hz", "4")
+    assert both.stderr.startswith("hil: warning: --derivative-cutoff-hz 20 is under 8x --cutoff-hz 4: ")
