@@ -64,7 +64,7 @@ def excite(cfg, harmonics: int = 4, base_frequency_hz: float = 0.25, samples: in
            velocity_fraction: float = 0.8, seed: int = 0) -> Excitation:
     from scipy.optimize import minimize
 
-    from hil.identify import parameter_names, regressor_rows
+    from hil.identify import condition_number, parameter_names, regressor_rows
 
     model, n, L = cfg.model, len(cfg.joints), harmonics
     p = len(parameter_names(model, friction))
@@ -77,23 +77,38 @@ def excite(cfg, harmonics: int = 4, base_frequency_hz: float = 0.25, samples: in
                      else default_velocity_rad_s for j in cfg.joints])
     tmax = torque_fraction * np.array([j.torque_limit_nm for j in cfg.joints])
 
+    # The model's torque is Y a with every friction column (the regressor's identity), so
+    # the objective and the torque limits share one regressor per x; SLSQP asks for both
+    # at the same points (its finite differences included), and the cache serves the second.
+    a_model = np.r_[model.parameters(True), model.coulomb]
+    cache: dict[bytes, tuple] = {}
+
+    def rows(x, times):  # (q, q', Y with every friction column) of the series at ``times``
+        *_, q, qd, qdd = _series(x, n, L, wl, q0, times)
+        return q, qd, regressor_rows(model, q, qd, qdd, True)
+
+    def motion(x):  # rows at the optimiser's samples, once per x
+        key = x.tobytes()
+        if key not in cache:
+            if len(cache) > 4 * len(x):
+                cache.clear()
+            cache[key] = rows(x, t)
+        return cache[key]
+
     def condition(x):
-        *_, q, qd, qdd = _series(x, n, L, wl, q0, t)
-        Y = regressor_rows(model, q, qd, qdd, friction).reshape(-1, p)
+        Y = motion(x)[2][:, :, :p].reshape(-1, p)
         norms = np.linalg.norm(Y, axis=0)
         if (norms <= 1e-12).any():
             return 1e12
-        s = np.linalg.svd(Y / norms, compute_uv=False)
-        return float(s[0] / s[-1])
-
-    def torques(q, qd, qdd):
-        return np.array([model.inertia_matrix(q[k]) @ qdd[k] + model.coriolis_matrix(q[k], qd[k]) @ qd[k]
-                         + model.gravity_torque(q[k]) + model.friction_torque(qd[k]) for k in range(len(q))])
+        Y = Y / norms
+        # the squared singular values, from the p x p Gram matrix: a fraction of the SVD's
+        # cost, and exact enough for the optimiser's range (the result takes the SVD)
+        w = np.linalg.eigvalsh(Y.T @ Y)
+        return math.sqrt(w[-1] / w[0]) if w[0] > 0 else 1e12
 
     def limits(x):  # >= 0 where the trajectory is inside every limit
-        *_, q, qd, qdd = _series(x, n, L, wl, q0, t)
-        parts = [(q - lo).ravel(), (hi - q).ravel(), (vmax - np.abs(qd)).ravel()]
-        parts.append((tmax - np.abs(torques(q, qd, qdd))).ravel())
+        q, qd, Y = motion(x)
+        parts = [(q - lo).ravel(), (hi - q).ravel(), (vmax - np.abs(qd)).ravel(), (tmax - np.abs(Y @ a_model)).ravel()]
         return np.concatenate([p[np.isfinite(p)] for p in parts])
 
     rng = np.random.default_rng(seed)
@@ -112,14 +127,14 @@ def excite(cfg, harmonics: int = 4, base_frequency_hz: float = 0.25, samples: in
     fine = np.linspace(0.0, 1.0 / base_frequency_hz, 10 * samples, endpoint=False)
     x = best.x
     for _ in range(20):
-        *_, q, qd, qdd = _series(x, n, L, wl, q0, fine)
-        if (q >= lo).all() and (q <= hi).all() and (np.abs(qd) <= vmax).all() \
-                and (np.abs(torques(q, qd, qdd)) <= tmax).all():
+        q, qd, Y = rows(x, fine)
+        if (q >= lo).all() and (q <= hi).all() and (np.abs(qd) <= vmax).all() and (np.abs(Y @ a_model) <= tmax).all():
             break
         x = 0.97 * x
     else:
         raise ExcitationError(f"{cfg.source}: the trajectory found does not stay within the joints' limits "
                               f"between its {samples} samples")
-    offset, a, b, q, qd, qdd = _series(x, n, L, wl, q0, fine)
-    fraction = float((np.abs(torques(q, qd, qdd)) / (tmax / torque_fraction)).max())
-    return Excitation(offset, base_frequency_hz, a, b, condition(x), fraction)
+    offset, a, b, *_ = _series(x, n, L, wl, q0, fine)
+    fraction = float((np.abs(rows(x, fine)[2] @ a_model) / (tmax / torque_fraction)).max())
+    return Excitation(offset, base_frequency_hz, a, b, condition_number(motion(x)[2][:, :, :p].reshape(-1, p)),
+                      fraction)

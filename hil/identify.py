@@ -115,11 +115,13 @@ def parameter_names(model, friction: bool) -> list[str]:
 def regressor_rows(model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, friction: bool) -> np.ndarray:
     """Y (samples, n, p) at each sample of (q, q', q''), with q_r = q; ``friction``: the
     viscous columns and the Coulomb columns tanh(q' / v) after them."""
-    rows = []
-    for k in range(len(q)):
-        Y = model.regressor(q[k], qd[k], qd[k], qdd[k], friction=friction)
-        rows.append(np.hstack([Y, np.diag(np.tanh(qd[k] / model.coulomb_velocity_rad_s))]) if friction else Y)
-    return np.stack(rows)
+    Y = np.stack([model.regressor(q[k], qd[k], qd[k], qdd[k], friction=friction) for k in range(len(q))])
+    if not friction:
+        return Y
+    coulomb = np.zeros((len(q), model.n, model.n))
+    joint = np.arange(model.n)
+    coulomb[:, joint, joint] = np.tanh(qd / model.coulomb_velocity_rad_s)
+    return np.concatenate([Y, coulomb], axis=2)
 
 
 #: the parallel filter's cut-off and the derivative filter's (hil identify's defaults)
@@ -248,8 +250,8 @@ def identify(log, model, window: str | None = None, cutoff_hz: float = CUTOFF_HZ
     if physical:
         a, arm = physical_fit(model, Yw, tw, a)
     residual = np.sqrt(np.mean((tau - Y @ a) ** 2, axis=0))
-    return Identification(names, a, np.sqrt(np.diag(cov)), _condition(flat_Y), residual, list(log.joints), source,
-                          len(tau), velocity, cutoff_hz, derivative_cutoff_hz, _true(log, names, model), arm,
+    return Identification(names, a, np.sqrt(np.diag(cov)), condition_number(flat_Y), residual, list(log.joints),
+                          source, len(tau), velocity, cutoff_hz, derivative_cutoff_hz, _true(log, names, model), arm,
                           filter_warnings(log, cutoff_hz, derivative_cutoff_hz))
 
 
@@ -345,7 +347,8 @@ def write_config(result: Identification, config_path, out_path) -> tuple[str, li
     return key, names
 
 
-def _condition(Y: np.ndarray) -> float:
+def condition_number(Y: np.ndarray) -> float:
+    """The condition number of Y (rows, parameters) with its columns scaled to unit norm."""
     norms = np.linalg.norm(Y, axis=0)
     s = np.linalg.svd(Y / np.where(norms > 0, norms, 1.0), compute_uv=False)
     return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")

@@ -143,6 +143,11 @@ def test_excite_keeps_the_arm_inside_its_limits_and_beats_a_hand_chosen_series(v
     speed = 3.0 if velocity_max is None else 0.8 * velocity_max
     assert ((q >= lo) & (q <= hi)).all() and (np.abs(qd) <= speed + 1e-6).all()
     assert e.max_torque_fraction <= 0.8 + 1e-6 and e.condition_number < (6 if velocity_max is None else 20)
+    m = cfg.model  # the torque from the model's own H, C and g (hil excite takes it as Y a)
+    tau = np.array([m.inertia_matrix(x) @ z + m.coriolis_matrix(x, y) @ y + m.gravity_torque(x) + m.friction_torque(y)
+                    for x, y, z in zip(q, qd, qdd)])
+    fraction = (np.abs(tau) / np.array([j.torque_limit_nm for j in cfg.joints])).max()
+    assert fraction <= 0.8 * 1.001 and fraction == pytest.approx(e.max_torque_fraction, rel=0.02)
 
 
 def test_validation_on_another_run_and_a_config_that_starts_from_the_estimate(excited, tmp_path):
