@@ -190,16 +190,23 @@ class PlantServer:
             self.on_event(self.t, kind, message)
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """State (q, qd, tau) at plant time ``t`` <= now: linear between substeps, clamped to the history."""
+        """State (q, qd, tau) at plant time ``t`` <= now: q and q' linear between substeps,
+        clamped to the history; tau the torque held over the substep that ends at t or runs
+        through it. At a substep's start that is the hold before: a driver reports the
+        current its state was reached under, not a command arriving at that instant, as a
+        reply without delay does (it precedes the next command)."""
         now = (self.t, self.q, self.qd, self.torques(self.t, self.q, self.qd))
         if t >= self.t or not self._history:
             return now[1:]
-        later = now
-        for earlier in reversed(self._history):
+        history, later = self._history, now
+        for i in range(len(history) - 1, -1, -1):
+            earlier = history[i]
             if earlier[0] <= t:
                 w = (t - earlier[0]) / (later[0] - earlier[0])
-                return tuple((1.0 - w) * np.asarray(a, dtype=float) + w * np.asarray(b, dtype=float)
-                             for a, b in zip(earlier[1:], later[1:]))
+                q, qd = ((1.0 - w) * np.asarray(a, dtype=float) + w * np.asarray(b, dtype=float)
+                         for a, b in zip(earlier[1:3], later[1:3]))
+                held = history[i - 1] if i > 0 and t - earlier[0] <= 1e-9 else earlier
+                return q, qd, np.asarray(held[3], dtype=float)
             later = earlier
         return tuple(np.asarray(x, dtype=float) for x in later[1:])
 

@@ -97,6 +97,24 @@ def test_feedback_delay_adds_one_period(tmp_path):
     assert not np.allclose(ql[2:], qf[2:], atol=3 * 25 / 65535)
 
 
+def test_a_delayed_reply_reports_the_torque_its_state_was_reached_under(tmp_path):
+    """A reply's torque is the hold that ends at its state's instant, with or without
+    feedback_delay_s: at tick k the command of tick k-1 undelayed (state at t_k), that of
+    tick k-2 one period late (state at t_{k-1}), never the command arriving with the
+    state. (It was the latter, half a period off for hil identify: a4 3.6 % off.)
+    An HSP board's float32 frames, so the torques compare exactly."""
+    hsp = ['bus={interface="hsp", channel="sim", baudrate=1000000}',
+           'joints=[{name="shoulder", protocol="hsp", t_max=25.0, torque_limit=12.0}, '
+           '{name="elbow", protocol="hsp", t_max=15.0, torque_limit=6.0}]', "loop.duration_s=0.5"]
+    for delay, lag in ((0.0, 1), (0.001, 2)):
+        log = read_log(_run(tmp_path, f"d{lag}", [*hsp, f"plant.feedback_delay_s={delay}"],
+                            config="two_link_excite.toml").log_path)
+        reported = log.topics["/joint_state"]["torque_nm"]
+        commanded = log.topics["/command"]["torque_nm"].astype(np.float32)
+        assert np.ptp(commanded[lag:], axis=0).min() > 0.1  # the torque moves: a wrong hold would show
+        assert np.array_equal(reported[lag:].astype(np.float32), commanded[:-lag]), delay
+
+
 def test_torque_clamp_marks_clamped_commands(tmp_path):
     res = _run(tmp_path, overrides=["loop.duration_s=0.3", "controller.kp=[400, 400]",
                                     "trajectory={kind='step', target_rad=[1.0, 1.0]}"])
