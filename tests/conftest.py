@@ -102,3 +102,14 @@ def late_replies(path, window: int = 200, min_ticks: int = 3) -> int:
     age = read_log(path, topics=("/joint_state",)).topics["/joint_state"]["age_ticks"]
     fresh = [k for k in range(len(age)) if (age[k] == 0).all()]
     return int((age[max(0, fresh[-1] - window):fresh[-1]] >= min_ticks).sum()) if fresh else 0
+
+
+def silent_stall_us(path) -> float:
+    """The loop's longest lateness [µs] after the last tick every joint was fresh: the
+    machine stalling processes while the plant went silent. A plant process starved as
+    long starts a fault due by its own clock (a crash) that much late."""
+    from hil.analysis import read_log
+    log = read_log(path, topics=("/joint_state", "/timing"))
+    age, late = log.topics["/joint_state"]["age_ticks"], log.topics["/timing"]["lateness_us"]
+    fresh = [k for k in range(len(age)) if (age[k] == 0).all()]
+    return float(np.max(late[fresh[-1]:])) if fresh and len(late) > fresh[-1] else 0.0

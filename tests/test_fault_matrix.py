@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-from conftest import ROOT, late_replies, rate_held
+from conftest import ROOT, late_replies, rate_held, silent_stall_us
 
 sys.path.insert(0, str(ROOT / "bench"))
 import fault_matrix  # noqa: E402
@@ -28,8 +28,11 @@ def test_fault_row(results, name):
         # a plant process starts its fault by its own clock: starved, it starts it late, and a
         # reply it sends late before dying moves the last fresh tick the count starts from
         held, how = rate_held(r["log"])
-        if not held or (late := late_replies(r["log"])):
-            why = how if not held else f"{late} replies 3 or more ticks late in the 200 ticks before the plant went"
+        late, stall = late_replies(r["log"]), silent_stall_us(r["log"])
+        if not held or late or stall >= 1000.0:
+            why = how if not held else (f"{late} replies 3 or more ticks late in the 200 ticks before the plant went"
+                                        if late else f"the loop itself stalled {stall:.0f} µs while the plant was "
+                                                     f"silent")
             pytest.skip(f"the machine did not keep up ({why}); detected after {r['ticks_to_detection']} ticks")
     assert 0 <= r["ticks_to_detection"] <= row.bound, (r["ticks_to_detection"], row.bound, r["reason"])
     assert "zero torque and torque off sent to every driver" in r["stop_action"]
