@@ -139,12 +139,13 @@ def decimation(rate_hz: float, cutoff_hz: float) -> int:
 
 def filter_warnings(log, cutoff_hz: float, derivative_cutoff_hz: float) -> list[str]:
     """The filter settings that cost a run accuracy, one line each: a derivative filter
-    under 8x the parallel one (Y then sees the motion through both; on the 6-DOF arm at
-    4x, 5 to 7 parameters more than 5 % off against 0 to 1 at 8x), and for a ``fourier``
-    excitation a parallel filter under twice its top harmonic (the fit loses excitation)."""
+    under 4x the parallel one (Y sees the motion through both filters and the torque
+    through one: at the parallel cut-off the derivative filter takes 0.4 % off the motion
+    at 2x, 0.0015 % at 4x), and for a ``fourier`` excitation a parallel filter under
+    twice its top harmonic (the fit loses excitation)."""
     out = []
-    if derivative_cutoff_hz < 8 * cutoff_hz:
-        out.append(f"--derivative-cutoff-hz {derivative_cutoff_hz:g} is under 8x --cutoff-hz {cutoff_hz:g}: "
+    if derivative_cutoff_hz < 4 * cutoff_hz:
+        out.append(f"--derivative-cutoff-hz {derivative_cutoff_hz:g} is under 4x --cutoff-hz {cutoff_hz:g}: "
                    f"the fit sees the motion through both filters and the torque through one (a bias)")
     traj = log.config.get("trajectory", {})
     if traj.get("kind") == "fourier":

@@ -311,7 +311,7 @@ def test_filters_that_cut_the_excitation_are_warned_of(tmp_path):
     """The shipped series at twice its speed (top harmonic 2 Hz): the 2.5 Hz default cuts
     into it (a4 12 % off through the MIT drivers, measured) and hil identify says so on
     stderr, with what to give; at 4 Hz and 32 Hz it is quiet (a4 3.3 %). A derivative
-    filter under 8x the parallel one is warned of for any run."""
+    filter under 4x the parallel one is warned of for any run."""
     from hil.config import load_config
     from hil.runner import run
     fast = run(load_config(CONFIGS / "two_link_excite.toml", ["loop.duration_s=10", "trajectory.base_frequency_hz=0.5"]),
@@ -324,5 +324,6 @@ def test_filters_that_cut_the_excitation_are_warned_of(tmp_path):
     good = hil("identify", fast, "--friction", "--cutoff-hz", "4", "--derivative-cutoff-hz", "32", "--json")
     assert good.returncode == 0 and good.stderr == "" and json.loads(good.stdout)["warnings"] == []
     assert max(_errors(json.loads(good.stdout)).values()) < 0.05
-    both = hil("identify", fast, "--friction", "--cutoff-hz", "4")
-    assert both.stderr.startswith("hil: warning: --derivative-cutoff-hz 20 is under 8x --cutoff-hz 4: ")
+    close = hil("identify", fast, "--friction", "--cutoff-hz", "6")
+    assert close.stderr == ("hil: warning: --derivative-cutoff-hz 20 is under 4x --cutoff-hz 6: the fit sees the "
+                            "motion through both filters and the torque through one (a bias)\n"), close.stderr
