@@ -95,8 +95,11 @@ def excite(cfg, harmonics: int = 4, base_frequency_hz: float = 0.25, samples: in
             cache[key] = rows(x, t)
         return cache[key]
 
+    def stacked(x):  # the identified columns (friction's with ``friction``), one row per joint and sample
+        return motion(x)[2][:, :, :p].reshape(-1, p)
+
     def condition(x):
-        Y = motion(x)[2][:, :, :p].reshape(-1, p)
+        Y = stacked(x)
         norms = np.linalg.norm(Y, axis=0)
         if (norms <= 1e-12).any():
             return 1e12
@@ -136,5 +139,4 @@ def excite(cfg, harmonics: int = 4, base_frequency_hz: float = 0.25, samples: in
                               f"between its {samples} samples")
     offset, a, b, *_ = _series(x, n, L, wl, q0, fine)
     fraction = float((np.abs(rows(x, fine)[2] @ a_model) / (tmax / torque_fraction)).max())
-    return Excitation(offset, base_frequency_hz, a, b, condition_number(motion(x)[2][:, :, :p].reshape(-1, p)),
-                      fraction)
+    return Excitation(offset, base_frequency_hz, a, b, condition_number(stacked(x)), fraction)

@@ -100,8 +100,14 @@ def late_replies(path, window: int = 200, min_ticks: int = 3) -> int:
     they come later."""
     from hil.analysis import read_log
     age = read_log(path, topics=("/joint_state",)).topics["/joint_state"]["age_ticks"]
-    fresh = [k for k in range(len(age)) if (age[k] == 0).all()]
-    return int((age[max(0, fresh[-1] - window):fresh[-1]] >= min_ticks).sum()) if fresh else 0
+    last = _last_fresh_tick(age)
+    return int((age[max(0, last - window):last] >= min_ticks).sum()) if last is not None else 0
+
+
+def _last_fresh_tick(age) -> int | None:
+    """The last tick every joint's reply was fresh (age_ticks 0), or None."""
+    fresh = np.flatnonzero((age == 0).all(axis=1))
+    return int(fresh[-1]) if len(fresh) else None
 
 
 def silent_stall_us(path) -> float:
@@ -111,5 +117,5 @@ def silent_stall_us(path) -> float:
     from hil.analysis import read_log
     log = read_log(path, topics=("/joint_state", "/timing"))
     age, late = log.topics["/joint_state"]["age_ticks"], log.topics["/timing"]["lateness_us"]
-    fresh = [k for k in range(len(age)) if (age[k] == 0).all()]
-    return float(np.max(late[fresh[-1]:])) if fresh and len(late) > fresh[-1] else 0.0
+    last = _last_fresh_tick(age)
+    return float(np.max(late[last:])) if last is not None and len(late) > last else 0.0

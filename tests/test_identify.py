@@ -327,3 +327,17 @@ def test_filters_that_cut_the_excitation_are_warned_of(tmp_path):
     close = hil("identify", fast, "--friction", "--cutoff-hz", "6")
     assert close.stderr == ("hil: warning: --derivative-cutoff-hz 20 is under 4x --cutoff-hz 6: the fit sees the "
                             "motion through both filters and the torque through one (a bias)\n"), close.stderr
+
+
+def test_the_derivative_filter_response_the_warning_quotes():
+    """filter_warnings' reason: at the parallel cut-off, the derivative filter (4th-order
+    Butterworth forward and back) takes 0.4 % off the motion when it sits 2x above, and
+    0.0015 % at 4x, measured on a sine through hil.identify's own filter."""
+    from hil.identify import _lowpass
+    rate, f = 1000.0, 2.5
+    t = np.arange(0.0, 40.0, 1.0 / rate)
+    x = np.sin(2 * np.pi * f * t)
+    mid = slice(len(t) // 4, 3 * len(t) // 4)  # away from the ends' start-up
+    for ratio, loss in ((2, 0.0039), (4, 1.5e-5)):
+        gain = np.std(_lowpass(x, ratio * f, rate)[mid]) / np.std(x[mid])
+        assert 1 - gain == pytest.approx(loss, rel=0.05), (ratio, 1 - gain)
