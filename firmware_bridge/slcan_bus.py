@@ -7,9 +7,15 @@ standard 8-byte frame. This subclass reads ``in_waiting`` bytes (at least one) p
 call, splits the CR/BEL-terminated lines, keeps a partial line for the next read and
 queues the other complete lines. :meth:`SlcanBufferedBus.send_many` writes several
 frames in one system call (a tick's commands: one USB transfer to a real adapter,
-one wake-up of whoever reads the other end). Everything else (opening, bitrates,
-parsing, each frame's SLCAN line, the port's and ``recv``'s timeouts) is
-python-can's. Registered with
+one wake-up of whoever reads the other end). No write waits for the port to drain:
+python-can flushes after every line, and pyserial's ``flush`` is ``tcdrain``, which
+on a USB adapter (``cdc_acm`` for a CANable, ``usb-serial``) sleeps until the USB
+transfer has completed, with no timeout. That puts a USB round trip into every
+tick's write, and an adapter that stops completing transfers without unplugging
+would hold the loop there for good, past every stale-feedback check. The kernel
+keeps the bytes in order either way, and closing the port drains it (the tty's own
+``closing_wait``). Everything else (opening, bitrates, parsing, each frame's SLCAN
+line, the port's and ``recv``'s timeouts) is python-can's. Registered with
 python-can as the ``slcan_buffered`` interface (``pyproject.toml``);
 :func:`firmware_bridge.transport.open_can_bus` opens it for ``interface = "slcan"``.
 """
@@ -45,7 +51,7 @@ class SlcanBufferedBus(slcanBus):
         super().__init__(channel, *args, **kwargs)
 
     def send_many(self, msgs: Sequence[can.Message], timeout: float | None = None) -> None:
-        """Send ``msgs`` in order, as ``send`` would each, in one write (and one flush):
+        """Send ``msgs`` in order, as ``send`` would each, in one write:
         all of them or, on a write that fails or finds no room within ``timeout``,
         :class:`can.CanOperationError` (as ``send``) with none known to have gone out whole."""
         self._batch = []
@@ -55,15 +61,18 @@ class SlcanBufferedBus(slcanBus):
             data = b"".join(self._batch)
         finally:
             self._batch = None
+        self._write_port(data)
+
+    def _write(self, string: str) -> None:  # python-can's, without its flush (see the module)
+        line = string.encode() + self.LINE_TERMINATOR
+        if self._batch is None:
+            self._write_port(line)
+        else:
+            self._batch.append(line)
+
+    def _write_port(self, data: bytes) -> None:
         with error_check("Could not write to serial device"):
             self.serialPortOrig.write(data)
-            self.serialPortOrig.flush()
-
-    def _write(self, string: str) -> None:
-        if self._batch is None:
-            super()._write(string)
-        else:
-            self._batch.append(string.encode() + self.LINE_TERMINATOR)
 
     def _read(self, timeout: float | None) -> str | None:
         lines = self._lines

@@ -75,7 +75,8 @@ def open_can_bus(interface: str, channel: str | int, bitrate: int, **kwargs) -> 
     """Open a python-can bus (any of python-can's interface names); ``kwargs`` go to its class.
 
     ``"slcan"`` opens ``slcan_buffered`` (:mod:`firmware_bridge.slcan_bus`): python-can's
-    slcan with a reader that takes every waiting byte per system call, not one."""
+    slcan with a reader that takes every waiting byte per system call, not one, and writes
+    that never wait for the port to drain."""
     if interface in ("virtual", "inproc"):
         # Own frames are not echoed back, as on a real adapter by default.
         kwargs["receive_own_messages"] = False

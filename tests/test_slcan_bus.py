@@ -228,3 +228,26 @@ def test_send_many_that_cannot_write_raises_and_the_joint_bus_counts_every_frame
         buffered.port.write = write
     buffered.bus.send_many(FRAMES[:2])  # the next tick's batch goes out whole
     assert _read_master(buffered.master, 37).endswith(b"t00187FFF8000000007FF\rT1ABCDE0220102\r")
+
+
+def test_no_write_waits_for_the_port_to_drain(buffered):
+    """pyserial's flush is tcdrain: on a USB adapter it sleeps until the transfer completes,
+    with no timeout. python-can's slcanBus drains after every line; ours never does, so an
+    adapter that stops completing transfers cannot hold the loop in a send."""
+    drains = []
+    reference = Pty(slcanBus)
+    try:
+        reference.port.flush = lambda: drains.append("python-can")
+        reference.bus.send(FRAMES[0])
+        assert drains == ["python-can"]  # what this interface takes away
+    finally:
+        reference.close()
+
+    def wedged():
+        raise AssertionError("the host waited for the adapter to drain")
+
+    buffered.port.flush = wedged
+    buffered.bus.send(FRAMES[0])
+    buffered.bus.send_many(FRAMES, 0.005)
+    expected = b"t00187FFF8000000007FF\r" + b"t00187FFF8000000007FF\rT1ABCDE0220102\rr0034\r"
+    assert _read_master(buffered.master, len(expected)) == expected  # every line out, in order
