@@ -20,7 +20,7 @@ from firmware_bridge.serial_protocol import (
     MAX_JOINTS, NACK_CODES, PROTOCOL_VERSION, Command, Disable, Enable, FrameReader, Hello, HelloAck, Nack,
     SetZero, State, encode, fault_name,
 )
-from firmware_bridge.transport import BusOpenError
+from firmware_bridge.transport import BusOpenError, request_low_latency
 
 COMMAND_BYTES = 7  # type, seq, n, CRC (2), COBS code, 0x00 — plus 4 per joint
 STATE_BYTES = 7  # plus 13 per joint
@@ -64,6 +64,7 @@ class SerialBoardLink(JointLink):
             self.serial = serial.Serial(port, baudrate, timeout=0, write_timeout=0.01)
         except (serial.SerialException, OSError, ValueError) as e:
             raise BusOpenError(f"cannot open serial board {name} at {port}: {e}") from None
+        request_low_latency(self.serial)
         self.reader = FrameReader()
         self.seq = 0
         self.board: HelloAck | None = None

@@ -14,7 +14,9 @@ transfer has completed, with no timeout. That puts a USB round trip into every
 tick's write, and an adapter that stops completing transfers without unplugging
 would hold the loop there for good, past every stale-feedback check. The kernel
 keeps the bytes in order either way, and closing the port drains it (the tty's own
-``closing_wait``). Everything else (opening, bitrates, parsing, each frame's SLCAN
+``closing_wait``). The port is opened in low-latency mode where its driver has one
+(:func:`firmware_bridge.transport.request_low_latency`: an FTDI-based adapter such as
+Lawicel's CANUSB). Everything else (opening, bitrates, parsing, each frame's SLCAN
 line, the port's and ``recv``'s timeouts) is python-can's. Registered with
 python-can as the ``slcan_buffered`` interface (``pyproject.toml``);
 :func:`firmware_bridge.transport.open_can_bus` opens it for ``interface = "slcan"``.
@@ -30,6 +32,8 @@ import can
 import serial
 from can.exceptions import error_check
 from can.interfaces.slcan import slcanBus
+
+from firmware_bridge.transport import request_low_latency
 
 # Split after every terminator: [line, line, ..., partial] (the partial may be empty).
 _AFTER_TERMINATOR = re.compile(rb"(?<=[\r\a])")
@@ -49,6 +53,7 @@ class SlcanBufferedBus(slcanBus):
         self._lines: deque[str] = deque()  # complete lines read but not yet returned
         self._batch: list[bytes] | None = None  # send_many's lines while it formats them
         super().__init__(channel, *args, **kwargs)
+        request_low_latency(self.serialPortOrig)
 
     def send_many(self, msgs: Sequence[can.Message], timeout: float | None = None) -> None:
         """Send ``msgs`` in order, as ``send`` would each, in one write:

@@ -15,6 +15,7 @@ import logging.handlers
 import re
 
 import can
+import serial
 
 
 class BusOpenError(Exception):
@@ -96,6 +97,20 @@ def open_can_bus(interface: str, channel: str | int, bitrate: int, **kwargs) -> 
     for record in _load_notes.pop(interface, []):
         logging.getLogger(record.name).handle(record)
     return bus
+
+
+def request_low_latency(port: serial.Serial) -> bool:
+    """Ask the serial driver to pass on what arrives at once (the ``ASYNC_LOW_LATENCY``
+    flag): an FTDI adapter otherwise holds received bytes for its latency timer, 16 ms
+    by default, so a 1 kHz loop would get its replies in bursts 16 ticks old. Ports
+    whose driver has no such timer (a pty, ``cdc_acm``, ``ch341``, a ``socket://`` URL,
+    a platform other than Linux) refuse the flag or ignore it, which changes nothing
+    for them. Returns whether the driver took it."""
+    try:
+        port.set_low_latency_mode(True)
+    except (ValueError, NotImplementedError, OSError, AttributeError):  # AttributeError: a socket:// URL
+        return False
+    return True
 
 
 def _cause(e: Exception, notes: list[logging.LogRecord]) -> str:

@@ -251,3 +251,32 @@ def test_no_write_waits_for_the_port_to_drain(buffered):
     buffered.bus.send_many(FRAMES, 0.005)
     expected = b"t00187FFF8000000007FF\r" + b"t00187FFF8000000007FF\rT1ABCDE0220102\rr0034\r"
     assert _read_master(buffered.master, len(expected)) == expected  # every line out, in order
+
+
+def test_both_serial_links_ask_for_low_latency_and_a_port_that_refuses_still_runs(monkeypatch):
+    """An FTDI adapter holds what it receives for 16 ms unless asked for low latency. A pty
+    has no such flag and refuses it (the real ioctl, not a stand-in): the link opens anyway."""
+    from firmware_bridge.serial_board import SerialBoardLink
+    from firmware_bridge.transport import request_low_latency
+
+    asked = []
+    real = serial.Serial.set_low_latency_mode
+
+    def recorded(port, on):
+        asked.append((port.port, on))
+        return real(port, on)
+
+    monkeypatch.setattr(serial.Serial, "set_low_latency_mode", recorded)
+    pty = Pty(SlcanBufferedBus)
+    master, slave = os.openpty()
+    board = SerialBoardLink(os.ttyname(slave), 1_000_000, 2)
+    try:
+        assert asked == [(pty.port.port, True), (os.ttyname(slave), True)]
+        assert request_low_latency(pty.port) is False  # ENOTTY from the pty driver
+        pty.bus.send(FRAMES[0])
+        assert _read_master(pty.master, 22) == b"t00187FFF8000000007FF\r"
+    finally:
+        board.close()
+        pty.close()
+        os.close(master)
+        os.close(slave)
