@@ -57,7 +57,7 @@ DOCS_PAGE = ROOT / "docs" / "performance.md"  # the page whose figures --docs re
 START, END = "<!-- bench:start -->", "<!-- bench:end -->"
 README = ROOT / "README.md"  # the summary: the machine line, the in-process realtime table, the targets
 README_START, README_END = "<!-- bench-summary:start -->", "<!-- bench-summary:end -->"
-SECTIONS = ("lockstep", "writer", "inprocess", "process", "priority", "hog", "arm6", "analysis")
+SECTIONS = ("lockstep", "writer", "inprocess", "process", "pinned", "priority", "hog", "arm6", "analysis")
 SPINS = (("default sleep-then-spin", ()), ("spinning the whole period (`loop.spin_s = 0.001`)", ("loop.spin_s=0.001",)),
          ("spinning, on a CPU of its own (`spin_s = 0.001`, `cpu = 1`)", ("loop.spin_s=0.001", "loop.cpu=1")))
 STAGES = ("read_us", "control_us", "write_us", "compute_us", "log_us")
@@ -275,6 +275,10 @@ def run_bench(sections, quick: bool) -> dict:
             for config in PROCESS_CONFIGS:
                 _guarded(results, ("process", config), f"realtime {config}", realtime_case, config, d,
                          tmp / f"process-{config}.mcap")
+        if "pinned" in sections:
+            for config in PROCESS_CONFIGS:
+                _guarded(results, ("pinned", config), f"realtime {config}, {SPINS[2][0]}", realtime_case, config, d,
+                         tmp / f"pinned-{config}.mcap", 0, SPINS[2][1])
         if "priority" in sections:
             if results["root"]:
                 for config in PROCESS_CONFIGS:
@@ -417,6 +421,8 @@ def report(res: dict) -> tuple[str, list[tuple[str, str, bool | None]]]:
                    None if co is None else (co[1] <= 150.0 and "error" not in r))
 
     for section, title in (("process", "Realtime 1 kHz, plant in its own process"),
+                           ("pinned", "The same, spinning on a CPU of its own (`spin_s = 0.001`, `cpu = 1`: the "
+                                      "log writer and the plant process on the other CPU; no target of its own)"),
                            ("priority", f"The same at `loop.realtime_priority = {PRIORITY}` (SCHED_FIFO; the floor "
                                         "measured at the same priority)")):
         rows = [(c, res[(section, c)]) for c in PROCESS_CONFIGS if (section, c) in res]
@@ -428,7 +434,8 @@ def report(res: dict) -> tuple[str, list[tuple[str, str, bool | None]]]:
         if not rows:
             continue
         lines += [f"{title}, {res['d']:g} s each:", "", *_realtime_table([(f"`{c}`", r) for c, r in rows], "config"), ""]
-        rt_targets(section, rows)
+        if section != "pinned":
+            rt_targets(section, rows)
 
     if "hog" in res:
         h = res["hog"]

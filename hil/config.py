@@ -363,7 +363,8 @@ def _loop(t: Table) -> LoopConfig:
                      t.integer("realtime_priority", 0, min=0, max=99,
                                doc="SCHED_FIFO priority of the loop in realtime runs; 0: normal scheduling"),
                      t.integer("cpu", None, min=0,
-                               doc="in realtime runs the loop runs on this CPU alone, the log writer on the others"),
+                               doc="in realtime runs the loop runs on this CPU alone, the log writer and a plant "
+                                   "process on the others"),
                      t.boolean("mlockall", False,
                                doc="in realtime runs the loop's memory is locked in RAM (no page faults)"),
                      t.number("floor_s", 0.5, min=0.0, max=10.0,

@@ -260,10 +260,6 @@ class RingLog:
         with self._lock:
             self._put(_METADATA, orjson.dumps([name, data]), wait=True)
 
-    def set_affinity(self, cpus: set[int]) -> None:
-        """Run the writer on ``cpus`` (those the loop does not use)."""
-        os.sched_setaffinity(self.process.pid, cpus)
-
     def close(self) -> None:
         """Send what is pending, let the writer finish the file, and wait for it.
         Raises :class:`LogWriterError` if it failed or died."""

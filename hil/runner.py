@@ -10,6 +10,7 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -147,7 +148,7 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
     if not lockstep and cfg.loop.floor_s > 0:
         # This machine's own jitter under the loop's settings, before any driver or plant
         # is opened (a plant process runs in real time: its arm would fall meanwhile).
-        with _realtime_process(cfg.loop, None):
+        with _realtime_process(cfg.loop):
             floor = measure_floor(cfg.loop.floor_s, period, cfg.loop.spin_s)
     log_path = claim_log_path(cfg, out, force)
     signals = StopSignals()
@@ -187,7 +188,9 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
             log.metadata("hil.timing_floor", {k: orjson.dumps(float(v)).decode()
                                               for k, v in {"duration_s": cfg.loop.floor_s, **floor}.items()})
         if not lockstep:
-            stack.enter_context(_realtime_process(cfg.loop, log))
+            helpers = ([log.process.pid] if isinstance(log, RingLog) else []) + \
+                ([plant_process.process.pid] if plant_process is not None else [])
+            stack.enter_context(_realtime_process(cfg.loop, helpers))
         wall0 = time.perf_counter()
         try:
             for link in links:
@@ -403,12 +406,14 @@ def _forward_events(plant_process, world_event, stop: threading.Event) -> None:
 
 
 @contextlib.contextmanager
-def _realtime_process(loop, log):
+def _realtime_process(loop, helpers: Sequence[int] = ()):
     """The loop process's settings for a realtime run, restored afterwards; each one
     the OS refuses stops the run before it starts, with a one-line reason.
 
-    ``[loop] cpu``: the loop's process runs on that CPU alone, the log writer on the
-    others. ``realtime_priority``: SCHED_FIFO. ``mlockall``: no page faults in the
+    ``[loop] cpu``: the loop's process runs on that CPU alone, and the run's other
+    processes (``helpers``: the log writer, a plant process) on the others. Left
+    free, a plant process woken by the loop's write tends to be woken on the loop's
+    own CPU (the waker's), and preempts it. ``realtime_priority``: SCHED_FIFO. ``mlockall``: no page faults in the
     loop. Always: a thread holding the GIL would otherwise delay the loop's wake-up
     by up to 5 ms (the switch interval is cut), and a full garbage collection
     stalls it for milliseconds: per-tick objects are freed by reference counting,
@@ -422,8 +427,10 @@ def _realtime_process(loop, log):
                                f"(available: {', '.join(map(str, sorted(cpus)))})")
             os.sched_setaffinity(0, {loop.cpu})
             undo.callback(os.sched_setaffinity, 0, cpus)
-            if isinstance(log, RingLog) and len(cpus) > 1:
-                log.set_affinity(cpus - {loop.cpu})
+            if len(cpus) > 1:
+                for pid in helpers:
+                    with contextlib.suppress(ProcessLookupError):  # one that has exited needs no CPU
+                        os.sched_setaffinity(pid, cpus - {loop.cpu})
         if loop.realtime_priority:
             undo.callback(os.sched_setscheduler, 0, os.sched_getscheduler(0), os.sched_getparam(0))
             _set_fifo_priority(loop.realtime_priority)

@@ -204,21 +204,26 @@ def test_a_cpu_the_process_cannot_use_is_refused_in_one_line(tmp_path):
     assert os.sched_getaffinity(0) == cpus
 
 
-def test_the_loop_takes_its_cpu_and_the_writer_the_others(tmp_path, monkeypatch):
+@pytest.mark.parametrize("config", ["two_link_sim.toml", "two_link_can_process.toml"])
+def test_the_loop_takes_its_cpu_and_the_writer_and_plant_process_the_others(tmp_path, monkeypatch, config):
     from hil import runner
     cpus = os.sched_getaffinity(0)
     if len(cpus) < 2:
         pytest.skip("needs two CPUs")
     loop_cpu, seen, real = max(cpus), {}, runner.run_loop
+    earlier = {child.pid for child in mp.active_children()}  # left by other tests
 
     def spy(*args, **kw):  # look from inside the run, as the loop starts
         seen["loop"] = os.sched_getaffinity(0)
-        seen["writer"] = os.sched_getaffinity(args[6].process.pid)
+        for child in mp.active_children():  # the run's log writer, and its plant process if it has one
+            if child.pid not in earlier:
+                seen[child.name] = os.sched_getaffinity(child.pid)
         return real(*args, **kw)
     monkeypatch.setattr(runner, "run_loop", spy)
-    run(load_config(CONFIGS / "two_link_sim.toml", ['loop.clock="realtime"', "loop.duration_s=0.3", "loop.floor_s=0",
-                                                    f"loop.cpu={loop_cpu}"]), tmp_path / "pinned.mcap")
-    assert seen == {"loop": {loop_cpu}, "writer": cpus - {loop_cpu}}
+    run(load_config(CONFIGS / config, ['loop.clock="realtime"', "loop.duration_s=0.3", "loop.floor_s=0",
+                                       f"loop.cpu={loop_cpu}"]), tmp_path / "pinned.mcap")
+    others = {"hil-log-writer": cpus - {loop_cpu}} | ({"sim-plant": cpus - {loop_cpu}} if "process" in config else {})
+    assert seen == {"loop": {loop_cpu}, **others}
     assert os.sched_getaffinity(0) == cpus  # restored after the run
 
 
