@@ -413,11 +413,11 @@ def _realtime_process(loop, helpers: Sequence[int] = ()):
     ``[loop] cpu``: the loop's process runs on that CPU alone, and the run's other
     processes (``helpers``: the log writer, a plant process) on the others. Left
     free, a plant process woken by the loop's write tends to be woken on the loop's
-    own CPU (the waker's), and preempts it. ``realtime_priority``: SCHED_FIFO. ``mlockall``: no page faults in the
-    loop. Always: a thread holding the GIL would otherwise delay the loop's wake-up
-    by up to 5 ms (the switch interval is cut), and a full garbage collection
-    stalls it for milliseconds: per-tick objects are freed by reference counting,
-    so the cyclic collector is paused.
+    own CPU (the waker's), and preempts it. ``realtime_priority``: SCHED_FIFO.
+    ``mlockall``: no page faults in the loop. Always: a thread holding the GIL would
+    otherwise delay the loop's wake-up by up to 5 ms (the switch interval is cut),
+    and a full garbage collection stalls it for milliseconds: per-tick objects are
+    freed by reference counting, so the cyclic collector is paused.
     """
     with contextlib.ExitStack() as undo:  # each setting is undone, even if a later one is refused
         if loop.cpu is not None:
