@@ -136,6 +136,8 @@ def _pct(x: np.ndarray) -> dict:
 
 
 FLOOR_KEYS = ("ticks", "period_s", "p50_us", "p99_us", "max_us", "overrun_pct")
+#: the loop's stages in a tick's /timing (``log_us``: the previous tick's log copy)
+STAGES = ("read", "control", "write", "log")
 
 
 def timing_floor(log: Log) -> dict | None:
@@ -247,6 +249,7 @@ def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = Non
         joints.append(entry)
     tim = {name: _need(log, "/timing", name) for name in ("t_s", "lateness_us", "compute_us", "overrun")}
     tsel = (tim["t_s"] >= lo) & (tim["t_s"] <= hi)
+    stages = log.topics["/timing"]
     lyapunov = None
     V = _need(log, "/controller", "V") if "V" in ctrl else \
         _need(log, "/controller", "V_motion") + _need(log, "/controller", "V_force") if "V_motion" in ctrl else None
@@ -277,6 +280,12 @@ def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = Non
             "lateness_us": _pct(tim["lateness_us"][tsel]),
             "compute_us": _pct(tim["compute_us"][tsel]),
             "overruns": int(np.sum(tim["overrun"][tsel])),
+            # an overrun tick that spent longer waiting to start than computing: the OS woke the
+            # loop late, or the previous tick's tail (its log copy, a plant served between ticks) ran on
+            "overruns_started_late": int(np.sum(tim["overrun"][tsel] & (tim["lateness_us"][tsel] >
+                                                                         tim["compute_us"][tsel]))),
+            "stages_us": {name: _pct(stages[f"{name}_us"][tsel]) for name in STAGES
+                          if len(stages.get(f"{name}_us", ())) == len(tsel)},  # older logs may lack them
             "floor": timing_floor(log),  # the machine's own lateness before the run, or None
         },
         "lyapunov": lyapunov,

@@ -58,9 +58,13 @@ def format_summary(m: dict) -> str:
                                                   for j in m["joints"]))
     t = m["timing"]
     la, co = t["lateness_us"], t["compute_us"]
+    split = f" ({t['overruns_started_late']} started late, {t['overruns'] - t['overruns_started_late']} ran long)"
     lines.append(f"timing [us]  lateness p50 {_fmt(la['p50'], '.1f')}  p99 {_fmt(la['p99'], '.1f')}  "
                  f"max {_fmt(la['max'], '.1f')}   compute p50 {_fmt(co['p50'], '.1f')}  p99 {_fmt(co['p99'], '.1f')}  "
-                 f"max {_fmt(co['max'], '.1f')}   overruns {t['overruns']}")
+                 f"max {_fmt(co['max'], '.1f')}   overruns {t['overruns']}" + (split if t["overruns"] else ""))
+    if t["stages_us"]:
+        lines.append("stages [us]  p50 / p99  " + "  ".join(f"{name} {_fmt(x['p50'], '.1f')} / {_fmt(x['p99'], '.1f')}"
+                                                       for name, x in t["stages_us"].items()))
     if t.get("floor"):
         lines.append(floor_line(t["floor"], 100.0 * t["overruns"] / m["ticks"] if m["ticks"] else 0.0, la["p99"]))
     if m.get("lyapunov"):

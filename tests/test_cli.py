@@ -217,9 +217,11 @@ def test_sigkill_of_the_loop_leaves_a_whole_log_to_the_last_tick(tmp_path):
     assert killed_at - last_tick_epoch < 1.0  # a loaded machine may run the loop late; nothing is lost
 
 
-def _realtime_log(path, floor: dict | None, ticks: int = 1000, overruns: int = 20, lateness_us: float = 100.0):
+def _realtime_log(path, floor: dict | None, ticks: int = 1000, overruns: int = 20, lateness_us: float = 100.0,
+                  stage_us=lambda k: (1.0, 1.0, 1.0, 1.0)):
     """A 2-joint realtime log written directly, every tick ``lateness_us`` late and the first
-    ``overruns`` ticks overrun, with (or without) a ``hil.timing_floor`` record."""
+    ``overruns`` ticks overrun, with (or without) a ``hil.timing_floor`` record; tick k's
+    read, control, write and log times are ``stage_us(k)`` (compute: the first three)."""
     from hil.config import load_config
     from hil.log import McapLog
     from hil.safety import SafeCommand
@@ -230,10 +232,12 @@ def _realtime_log(path, floor: dict | None, ticks: int = 1000, overruns: int = 2
         log.metadata("hil.timing_floor", {k: repr(float(v)) for k, v in floor.items()})
     z = np.zeros(2)
     for k in range(ticks):
+        read, control, write, log_us = stage_us(k)
         log.tick(k * 1e-3, k, JointState(z, z, z, np.zeros(2, dtype=np.int64)), Reference(z, z, z), z,
                  SafeCommand(z, np.zeros(2, bool), False), {"tau_g": z},
-                 {"scheduled_s": k * 1e-3, "start_s": k * 1e-3, "lateness_us": lateness_us, "read_us": 1.0,
-                  "control_us": 1.0, "write_us": 1.0, "compute_us": 3.0, "log_us": 1.0, "overrun": k < overruns})
+                 {"scheduled_s": k * 1e-3, "start_s": k * 1e-3, "lateness_us": lateness_us, "read_us": read,
+                  "control_us": control, "write_us": write, "compute_us": read + control + write, "log_us": log_us,
+                  "overrun": k < overruns})
     log.close()
     return path
 
@@ -247,15 +251,31 @@ def test_analyze_compares_the_run_with_the_machine_floor(tmp_path):
     r = _hil("analyze", str(path), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
-    at = next(i for i, line in enumerate(lines) if line.startswith("timing [us]"))
-    assert lines[at + 1] == ("machine floor [us]  lateness p50 1.5  p99 50.0  max 900.0  overruns 0.50%  "
-                             "(this run: overruns 2.00% = 4.0x the floor, p99 2.0x)")
+    assert next(line for line in lines if line.startswith("machine floor")) == (
+        "machine floor [us]  lateness p50 1.5  p99 50.0  max 900.0  overruns 0.50%  "
+        "(this run: overruns 2.00% = 4.0x the floor, p99 2.0x)")
     j = json.loads(_hil("analyze", str(path), "--json", cwd=tmp_path).stdout)
     assert j["timing"]["floor"]["p99_us"] == 50.0 and j["timing"]["floor"]["duration_s"] == 2.0
     # a floor without overruns: the run's share is given without a ratio
     quiet = _realtime_log(tmp_path / "q.mcap", floor | {"overrun_pct": 0.0}, overruns=0)
     line = next(x for x in _hil("analyze", str(quiet), cwd=tmp_path).stdout.splitlines() if x.startswith("machine"))
     assert line.endswith("(this run: overruns 0.00%, none at the floor, p99 2.0x)")
+
+
+def test_analyze_gives_each_stage_and_why_ticks_overran(tmp_path):
+    # ticks 0-19 overrun: 0-14 waited 100 us to start and computed 3 us; 15-19 computed 1200 us
+    path = _realtime_log(tmp_path / "s.mcap", None, lateness_us=100.0,
+                         stage_us=lambda k: (k % 10 + 1.0, 1100.0, 2.0, 5.0) if 15 <= k < 20 else (
+                             k % 10 + 1.0, 20.0, 2.0, 5.0))
+    t = analyze(path)["timing"]
+    assert (t["overruns"], t["overruns_started_late"]) == (20, 15)
+    assert set(t["stages_us"]) == {"read", "control", "write", "log"}
+    assert t["stages_us"]["read"] == {"p50": 5.5, "p99": 10.0, "max": 10.0}
+    assert t["stages_us"]["control"]["p50"] == 20.0 and t["stages_us"]["control"]["max"] == 1100.0
+    lines = _hil("analyze", str(path), cwd=tmp_path).stdout.splitlines()
+    at = next(i for i, line in enumerate(lines) if line.startswith("timing [us]"))
+    assert lines[at].endswith("overruns 20 (15 started late, 5 ran long)")
+    assert lines[at + 1] == "stages [us]  p50 / p99  read 5.5 / 10.0  control 20.0 / 20.0  write 2.0 / 2.0  log 5.0 / 5.0"
 
 
 def test_no_floor_line_without_the_record(tmp_path):
