@@ -239,6 +239,8 @@ def test_a_subscriber_receives_the_fed_positions(live):
                 continue
             assert sub_id == 7  # only what was subscribed to is sent
             assert log_time == view.start_ns + round(msg["t_s"] * 1e9)
+            if msg["t_s"] == 0.0:  # the advertising tick: a loaded machine may still be publishing it as we subscribe
+                continue
             got.append(msg)
         assert [m["joint_state"]["position_rad"] for m in got] == [item[2].q.tolist() for item in fed]
         assert [m["t_s"] for m in got] == [item[0] for item in fed]

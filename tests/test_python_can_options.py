@@ -112,7 +112,7 @@ def test_python_can_configuration_is_not_read(monkeypatch, tmp_path):
 
 def _result(stdout: str) -> list[str]:
     """A run's printed summary without what the machine decides (its timing, its log's name)."""
-    return [line for line in stdout.splitlines() if not line.startswith(("timing", "wall time", "log:"))]
+    return [line for line in stdout.splitlines() if not line.startswith(("timing", "stages", "wall time", "log:"))]
 
 
 @pytest.mark.parametrize("interface", ["inproc", "virtual"])
