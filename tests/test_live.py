@@ -245,7 +245,8 @@ def test_a_subscriber_receives_the_fed_positions(live):
         assert [m["joint_state"]["position_rad"] for m in got] == [item[2].q.tolist() for item in fed]
         assert [m["t_s"] for m in got] == [item[0] for item in fed]
         assert events == [{"t_s": 0.02, "kind": "safety_stop", "message": "joint 1: velocity limit"}]
-        assert view.dropped_ticks == 0 and view.ticks_published == len(fed)  # (tick 0 went before the subscription)
+        # tick 0 went before the subscription, or was still being published as it came
+        assert view.dropped_ticks == 0 and view.ticks_published - len(fed) in (0, 1)
     finally:
         client.close()
 
