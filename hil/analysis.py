@@ -249,7 +249,7 @@ def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = Non
         joints.append(entry)
     tim = {name: _need(log, "/timing", name) for name in ("t_s", "lateness_us", "compute_us", "overrun")}
     tsel = (tim["t_s"] >= lo) & (tim["t_s"] <= hi)
-    stages = log.topics["/timing"]
+    timing_columns = log.topics["/timing"]
     lyapunov = None
     V = _need(log, "/controller", "V") if "V" in ctrl else \
         _need(log, "/controller", "V_motion") + _need(log, "/controller", "V_force") if "V_motion" in ctrl else None
@@ -284,8 +284,8 @@ def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = Non
             # loop late, or the previous tick's tail (its log copy, a plant served between ticks) ran on
             "overruns_started_late": int(np.sum(tim["overrun"][tsel] & (tim["lateness_us"][tsel] >
                                                                          tim["compute_us"][tsel]))),
-            "stages_us": {name: _pct(stages[f"{name}_us"][tsel]) for name in STAGES
-                          if len(stages.get(f"{name}_us", ())) == len(tsel)},  # older logs may lack them
+            "stages_us": {name: _pct(timing_columns[f"{name}_us"][tsel]) for name in STAGES
+                          if len(timing_columns.get(f"{name}_us", ())) == len(tsel)},  # older logs may lack them
             "floor": timing_floor(log),  # the machine's own lateness before the run, or None
         },
         "lyapunov": lyapunov,
