@@ -119,6 +119,8 @@ def log_timing(path: Path) -> dict:
         return {"ticks": 0}
     late = tim["lateness_us"]
     return {"ticks": int(len(late)), "overrun_pct": 100.0 * float(np.mean(tim["overrun"])),
+            "overruns": (int(np.sum(tim["overrun"])),
+                         int(np.sum(analysis.started_late(tim["overrun"], late, tim["compute_us"])))),
             "lateness": (_pct(late, 50), _pct(late, 99), float(np.max(late))),
             "stages": {k: (_pct(tim[k], 50), _pct(tim[k], 99), float(np.mean(tim[k]))) for k in STAGES if k in tim},
             "compute": np.asarray(tim["compute_us"])}
@@ -329,16 +331,19 @@ def _x(r: float | None) -> str:
 
 
 def _realtime_table(rows: list[dict], first: str) -> list[str]:
-    out = [f"| {first} | ticks | overruns | floor overruns | overruns x floor | lateness p50/p99/max [µs] "
-           "| floor p50/p99/max [µs] | p99 x floor | compute p50/p99 [µs] | dropped | result |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    out = [f"| {first} | ticks | overruns | started late | floor overruns | overruns x floor "
+           "| lateness p50/p99/max [µs] | floor p50/p99/max [µs] | p99 x floor | compute p50/p99 [µs] | dropped "
+           "| result |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, r in rows:
         fl = r.get("floor")
         st = r.get("stages", {})
         co = st.get("compute_us")
         over = r.get("overrun_pct")
         p99 = r["lateness"][1] if r.get("lateness") else None
-        out.append(f"| {label} | {r.get('ticks', '-')} | {_share(over)} | {_share(fl and fl['overrun_pct'])} "
+        n, late = r.get("overruns", (None, None))
+        out.append(f"| {label} | {r.get('ticks', '-')} | {_share(over)} | {'-' if n is None else f'{late} of {n}'} "
+                   f"| {_share(fl and fl['overrun_pct'])} "
                    f"| {_x(_ratio(over, fl and fl['overrun_pct']))} | {_late(r.get('lateness'))} | {_floor_late(fl)} "
                    f"| {_x(_ratio(p99, fl and fl['p99_us']))} | {_f(co and co[0])} / {_f(co and co[1])} "
                    f"| {r.get('dropped', '-')} | {r.get('error', 'completed')} |")

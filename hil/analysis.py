@@ -140,6 +140,13 @@ FLOOR_KEYS = ("ticks", "period_s", "p50_us", "p99_us", "max_us", "overrun_pct")
 STAGES = ("read", "control", "write", "log")
 
 
+def started_late(overrun: np.ndarray, lateness_us: np.ndarray, compute_us: np.ndarray) -> np.ndarray:
+    """The overrun ticks that spent longer waiting to start than computing: the OS woke the
+    loop late, or the previous tick's tail (its log copy, a plant served between ticks) ran
+    on. The other overruns ran long."""
+    return np.asarray(overrun, dtype=bool) & (lateness_us > compute_us)
+
+
 def timing_floor(log: Log) -> dict | None:
     """The machine floor measured right before a realtime run (metadata ``hil.timing_floor``:
     :func:`hil.clock.measure_floor`'s figures and ``duration_s``, JSON numbers), as floats;
@@ -280,10 +287,8 @@ def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = Non
             "lateness_us": _pct(tim["lateness_us"][tsel]),
             "compute_us": _pct(tim["compute_us"][tsel]),
             "overruns": int(np.sum(tim["overrun"][tsel])),
-            # an overrun tick that spent longer waiting to start than computing: the OS woke the
-            # loop late, or the previous tick's tail (its log copy, a plant served between ticks) ran on
-            "overruns_started_late": int(np.sum(tim["overrun"][tsel] & (tim["lateness_us"][tsel] >
-                                                                         tim["compute_us"][tsel]))),
+            "overruns_started_late": int(np.sum(started_late(tim["overrun"][tsel], tim["lateness_us"][tsel],
+                                                             tim["compute_us"][tsel]))),
             "stages_us": {name: _pct(timing_columns[f"{name}_us"][tsel]) for name in STAGES
                           if len(timing_columns.get(f"{name}_us", ())) == len(tsel)},  # older logs may lack them
             "floor": timing_floor(log),  # the machine's own lateness before the run, or None
