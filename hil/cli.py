@@ -296,17 +296,15 @@ def cmd_identify(args) -> int:
     for warning in result.warnings:
         print(f"hil: warning: {warning}", file=sys.stderr)
     out = result.as_dict()
+    panels = [("fit", *result.fitted[:3])]
     if args.validate:
         from hil.identify import validate
 
-        out["validation"] = validate(result, read_log(args.validate), model)
+        out["validation"], seen = validate(result, read_log(args.validate), model)
+        panels.append(("validation", *seen[:3]))
     if args.plot:
-        from hil.identify import predict
         from hil.plots import plot_identification
 
-        panels = [("fit", *predict(result, log, model, args.window)[:3])]
-        if args.validate:
-            panels.append(("validation", *predict(result, read_log(args.validate), model)[:3]))
         out["plot"] = str(plot_identification(panels, list(log.joints), args.plot))
     if args.write_config:
         from hil.identify import write_config

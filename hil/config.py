@@ -402,13 +402,11 @@ def _plant(t: Table, n: int, joint_names: list[str], source: Path) -> PlantConfi
                 raise
             raise t.error("model", "\"urdf\" needs Pinocchio, which is not installed: "
                                    "pip install 'hil-motor-runtime[urdf]'") from None
-        path = Path(t.string("urdf", doc="the URDF file the arm is read from, relative to the config file"))
+        path = t.file("urdf", source.parent, doc="the URDF file the arm is read from, relative to the config file")
         axes = t.string("task_axes", "", doc="the tip's world coordinates (in x, y, z order) that make the task space; "
                                             "empty: none")
         if list(axes) != sorted(set(axes)):  # the task coordinates, trajectories and logged axes follow this order
             raise t.error("task_axes", f"give distinct axes in x, y, z order (e.g. \"xz\"), got {axes!r}")
-        path = (path if path.is_absolute() else source.parent / path).resolve()
-        t.resolved["urdf"] = str(path)  # as used: the log's config rebuilds the arm wherever the log is read
         urdf = UrdfSpec(path, joint_names,
                         t.per_joint("viscous", n, None, min=0.0, unit="N·m·s/rad",
                                     doc="each joint's viscous friction; none: the URDF's <dynamics damping>"),

@@ -51,6 +51,7 @@ that cannot be told apart.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -59,6 +60,24 @@ from hil.errors import InputError
 
 class IdentificationError(InputError):
     """The log cannot identify the arm (too short, too little excitation, no torque); one line."""
+
+
+class Rows(NamedTuple):
+    """A log's regressor and torque as the fit uses them (:func:`regressor_and_torque`)."""
+    Y: np.ndarray  # (samples, n, p)
+    torque: np.ndarray  # (samples, n) [N·m]
+    source: str  # "measured" or "commanded"
+    names: list[str]  # the parameters, Y's columns
+    t: np.ndarray  # (samples,) [s]
+    rate_hz: float  # the log's
+
+
+class Prediction(NamedTuple):
+    """A log's torque and the torque an estimate predicts, on the fit's filtered signals."""
+    t: np.ndarray  # (samples,) [s]
+    torque: np.ndarray  # (samples, n) [N·m]
+    predicted: np.ndarray  # (samples, n) [N·m]: Y a
+    source: str  # "measured" or "commanded"
 
 
 @dataclass
@@ -79,6 +98,8 @@ class Identification:
     physical: dict[str, float] | None = None
     #: what the filters do to this run's excitation that may cost accuracy (filter_warnings)
     warnings: list[str] = field(default_factory=list)
+    #: the fit's own window at the log's rate, measured against predicted (what --plot draws)
+    fitted: Prediction | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
         rows = []
@@ -171,10 +192,9 @@ def second_difference(q: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float = CUTOFF_HZ,
                          friction: bool = False, edge_s: float = 0.5, velocity: str = "position",
-                         derivative_cutoff_hz: float = DERIVATIVE_CUTOFF_HZ):
-    """(Y (samples, n, p), tau (samples, n), torque source, parameter names, t (samples,))
-    of a log, as the fit uses them: both filters run, the filters' ends dropped; at the
-    log's rate (the fit decimates them, :func:`decimation`)."""
+                         derivative_cutoff_hz: float = DERIVATIVE_CUTOFF_HZ) -> Rows:
+    """The regressor and torque of a log as the fit uses them: both filters run, the
+    filters' ends dropped; at the log's rate (the fit decimates them, :func:`decimation`)."""
     from hil.analysis import parse_window
 
     js, cmd = log.topics["/joint_state"], log.topics["/command"]
@@ -222,17 +242,16 @@ def regressor_and_torque(log, model, window: str | None = None, cutoff_hz: float
     Y = _lowpass(regressor_rows(model, q, qd, qdd, friction), cutoff_hz, rate)
     torque = _lowpass(torque, cutoff_hz, rate)
     sl = slice(edge, len(t) - edge)
-    return Y[sl], torque[sl], source, parameter_names(model, friction), t[sl]
+    return Rows(Y[sl], torque[sl], source, parameter_names(model, friction), t[sl], rate)
 
 
 def identify(log, model, window: str | None = None, cutoff_hz: float = CUTOFF_HZ, friction: bool = False,
              edge_s: float = 0.5, max_condition: float = MAX_CONDITION, velocity: str = "position",
              physical: bool = False, derivative_cutoff_hz: float = DERIVATIVE_CUTOFF_HZ) -> Identification:
     """The parameters of ``model`` (the log's arm model) from ``log`` (:class:`hil.log_reader.Log`)."""
-    Y, tau, source, names, t = regressor_and_torque(log, model, window, cutoff_hz, friction, edge_s, velocity,
-                                                    derivative_cutoff_hz)
-    n = decimation(1.0 / float(np.median(np.diff(t))), cutoff_hz)
-    Y, tau = Y[::n], tau[::n]
+    rows = regressor_and_torque(log, model, window, cutoff_hz, friction, edge_s, velocity, derivative_cutoff_hz)
+    names, n = rows.names, decimation(rows.rate_hz, cutoff_hz)
+    Y, tau = rows.Y[::n], rows.torque[::n]
     if Y.shape[0] * Y.shape[1] < 3 * Y.shape[2]:  # fewer rows than this leave the residual's variance unknown
         raise IdentificationError(f"{log.path}: {len(tau)} samples after the {cutoff_hz:g} Hz filter's decimation, "
                                   f"for {Y.shape[2]} parameters: too short to identify from (run longer, or raise "
@@ -252,8 +271,9 @@ def identify(log, model, window: str | None = None, cutoff_hz: float = CUTOFF_HZ
         a, arm = physical_fit(model, Yw, tw, a)
     residual = np.sqrt(np.mean((tau - Y @ a) ** 2, axis=0))
     return Identification(names, a, np.sqrt(np.diag(cov)), condition_number(flat_Y), residual, list(log.joints),
-                          source, len(tau), velocity, cutoff_hz, derivative_cutoff_hz, _true(log, names, model), arm,
-                          filter_warnings(log, cutoff_hz, derivative_cutoff_hz))
+                          rows.source, len(tau), velocity, cutoff_hz, derivative_cutoff_hz, _true(log, names, model),
+                          arm, filter_warnings(log, cutoff_hz, derivative_cutoff_hz),
+                          Prediction(rows.t, rows.torque, rows.Y @ a, rows.source))
 
 
 def physical_fit(model, Yw: np.ndarray, tw: np.ndarray, a_free: np.ndarray) -> tuple[np.ndarray, dict]:
@@ -282,28 +302,29 @@ def physical_fit(model, Yw: np.ndarray, tw: np.ndarray, a_free: np.ndarray) -> t
     return full(sol.x), arm
 
 
-def predict(result: Identification, log, model, window: str | None = None):
-    """(t, torque, torque predicted from ``result``, torque source) of ``log``, on the
-    filtered signals the fit uses, at the log's rate (the fit's own log, or another run
-    of the same arm)."""
+def predict(result: Identification, log, model, window: str | None = None) -> Prediction:
+    """The torque of ``log`` (another run of the same arm) and the torque ``result``
+    predicts, on the filtered signals the fit uses, at the log's rate."""
     if list(log.joints) != result.joint_names:
         raise IdentificationError(f"{log.path}: its joints ({', '.join(log.joints)}) are not the identified arm's "
                                   f"({', '.join(result.joint_names)})")
     friction = "Fc1" in result.names
-    Y, tau, source, names, t = regressor_and_torque(log, model, window, result.cutoff_hz, friction,
-                                                    velocity=result.velocity_source,
-                                                    derivative_cutoff_hz=result.derivative_cutoff_hz)
-    if names != result.names:
-        raise IdentificationError(f"{log.path}: its arm's parameters ({', '.join(names)}) are not the estimate's")
-    return t, tau, Y @ result.estimate, source
+    rows = regressor_and_torque(log, model, window, result.cutoff_hz, friction, velocity=result.velocity_source,
+                                derivative_cutoff_hz=result.derivative_cutoff_hz)
+    if rows.names != result.names:
+        raise IdentificationError(f"{log.path}: its arm's parameters ({', '.join(rows.names)}) are not the estimate's")
+    return Prediction(rows.t, rows.torque, rows.Y @ result.estimate, rows.source)
 
 
-def validate(result: Identification, other, model, window: str | None = None) -> dict:
+def validate(result: Identification, other, model, window: str | None = None) -> tuple[dict, Prediction]:
     """Per joint NRMSE of the torques of ``other`` (a second log) predicted from ``result``:
-    RMS(tau - Y a) / the standard deviation of tau, on the same filtered signals."""
-    _, tau, tau_hat, source = predict(result, other, model, window)
-    nrmse = np.sqrt(np.mean((tau - tau_hat) ** 2, axis=0)) / np.maximum(np.std(tau, axis=0), 1e-12)
-    return {"log": str(other.path), "torque_source": source, "nrmse": dict(zip(other.joints, map(float, nrmse)))}
+    RMS(tau - Y a) / the standard deviation of tau, on the same filtered signals; and the
+    prediction it is computed on."""
+    seen = predict(result, other, model, window)
+    tau = seen.torque
+    nrmse = np.sqrt(np.mean((tau - seen.predicted) ** 2, axis=0)) / np.maximum(np.std(tau, axis=0), 1e-12)
+    return ({"log": str(other.path), "torque_source": seen.source, "nrmse": dict(zip(other.joints, map(float, nrmse)))},
+            seen)
 
 
 def write_config(result: Identification, config_path, out_path) -> tuple[str, list[str]]:

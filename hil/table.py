@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import re
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -64,7 +65,8 @@ class Table:
 
     def _keep(self, key: str, value: Any) -> Any:
         if value is not None:
-            self.resolved[key] = value.tolist() if isinstance(value, np.ndarray) else value
+            self.resolved[key] = (value.tolist() if isinstance(value, np.ndarray)
+                                  else str(value) if isinstance(value, Path) else value)
         return value
 
     def _raw(self, key: str, default: Any) -> Any:
@@ -105,6 +107,15 @@ class Table:
         if choices is not None and v not in choices:
             raise self.error(key, f"unknown value {v!r}; expected one of {', '.join(sorted(choices))}")
         return self._keep(key, v)
+
+    def file(self, key: str, relative_to: Path, default: Any = REQUIRED, *, doc: str = "") -> Path | None:
+        """A file's path, a relative one taken from ``relative_to`` (the config file's folder);
+        kept resolved, so a log's config finds the file wherever the log is read."""
+        v = self.string(key, default, doc=doc)
+        if v is None:
+            return v
+        path = Path(v)
+        return self._keep(key, (path if path.is_absolute() else relative_to / path).resolve())
 
     def string_or_integer(self, key: str, default: Any = REQUIRED, *, doc: str = "") -> str | int:
         self._note(key, "string or integer", default, doc=doc)

@@ -75,13 +75,18 @@ def test_the_drivers_velocity_is_coarser_than_their_position(excited):
 
 def test_the_fit_uses_commanded_torque_where_the_drivers_report_none(excited):
     from hil.config import load_config
-    from hil.identify import identify
+    from hil.identify import identify, predict
     from hil.log_reader import read_log
     log = read_log(excited)
     log.topics["/joint_state"]["torque_nm"] = np.zeros_like(log.topics["/joint_state"]["torque_nm"])
     r = identify(log, load_config(CONFIGS / "two_link_excite.toml").model, friction=True)
     assert r.torque_source == "commanded"
     assert abs(r.estimate[4] - r.true[4]) / r.true[4] < 0.01  # a5: the shoulder's gravity term
+    # what --plot draws for the fit is Y a on the fit's own rows, as predict() makes it from the log
+    again = predict(r, log, load_config(CONFIGS / "two_link_excite.toml").model)
+    for a, b in zip(r.fitted, again):
+        assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
+    assert r.fitted.source == "commanded" and r.fitted.torque.shape == r.fitted.predicted.shape
 
 
 def test_a_single_sine_on_one_joint_is_refused_naming_the_parameters(tmp_path):
