@@ -119,6 +119,7 @@ def log_timing(path: Path) -> dict:
         return {"ticks": 0}
     late = tim["lateness_us"]
     return {"ticks": int(len(late)), "overrun_pct": 100.0 * float(np.mean(tim["overrun"])),
+            "skipped": int(np.sum(tim["skipped_periods"])) if "skipped_periods" in tim else 0,
             "overruns": (int(np.sum(tim["overrun"])),
                          int(np.sum(analysis.started_late(tim["overrun"], late, tim["compute_us"])))),
             "lateness": (_pct(late, 50), _pct(late, 99), float(np.max(late))),
@@ -342,7 +343,8 @@ def _realtime_table(rows: list[dict], first: str) -> list[str]:
         over = r.get("overrun_pct")
         p99 = r["lateness"][1] if r.get("lateness") else None
         n, late = r.get("overruns", (None, None))
-        out.append(f"| {label} | {r.get('ticks', '-')} | {_share(over)} | {'-' if n is None else f'{late} of {n}'} "
+        ticks = f"{r.get('ticks', '-')}" + (f" (+{r['skipped']} skipped)" if r.get("skipped") else "")
+        out.append(f"| {label} | {ticks} | {_share(over)} | {'-' if n is None else f'{late} of {n}'} "
                    f"| {_share(fl and fl['overrun_pct'])} "
                    f"| {_x(_ratio(over, fl and fl['overrun_pct']))} | {_late(r.get('lateness'))} | {_floor_late(fl)} "
                    f"| {_x(_ratio(p99, fl and fl['p99_us']))} | {_f(co and co[0])} / {_f(co and co[1])} "

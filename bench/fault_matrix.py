@@ -22,6 +22,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import numpy as np  # noqa: E402
+
 from hil.analysis import read_log  # noqa: E402
 from hil.config import parse_config  # noqa: E402
 from hil.loop import LoopResult  # noqa: E402
@@ -109,14 +111,14 @@ def run_row(row: Row, folder: Path) -> dict:
         age = log.topics["/joint_state"]["age_ticks"]
         fresh = [k for k in range(len(age)) if (age[k] == 0).all()]
         detected = res.ticks - (fresh[-1] if fresh else 0)
-    else:
-        detected = res.ticks - round(start * rate)
+    else:  # the ticks run from the fault's start (a stalled loop skips periods: count ticks, not periods)
+        detected = res.ticks - int(np.sum(log.topics["/timing"]["tick"] < round(start * rate)))
     stop_action = next((e["message"] for e in log.events if e["kind"] == "stop_action"), "none logged")
     seen = _seen_by_drivers(plants[0]) if plants else "the plant is gone (stop frames sent where the bus allowed)"
     return {"fault": row.name, "config": row.config, "stopped": reason != "completed", "reason": reason,
             "ticks_to_detection": detected if reason != "completed" else None, "bound": row.bound,
             "expect_stop": row.expect_stop, "stop_action": stop_action, "drivers_after_stop": seen,
-            "ticks_run": res.ticks, "ticks_logged": len(log.topics["/timing"]["tick"]), "log": log_path}
+            "ticks_run": res.ticks, "periods_run": res.periods, "ticks_logged": len(log.topics["/timing"]["tick"]), "log": log_path}
 
 
 def _seen_by_drivers(plant) -> str:

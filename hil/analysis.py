@@ -257,6 +257,8 @@ def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = Non
     tim = {name: _need(log, "/timing", name) for name in ("t_s", "lateness_us", "compute_us", "overrun")}
     tsel = (tim["t_s"] >= lo) & (tim["t_s"] <= hi)
     timing_columns = log.topics["/timing"]
+    skipped = timing_columns.get("skipped_periods", ())  # older logs lack it (they ran every period)
+    skipped = int(np.sum(skipped[tsel])) if len(skipped) == len(tsel) else 0
     lyapunov = None
     V = _need(log, "/controller", "V") if "V" in ctrl else \
         _need(log, "/controller", "V_motion") + _need(log, "/controller", "V_force") if "V_motion" in ctrl else None
@@ -275,7 +277,7 @@ def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = Non
         "damage": log.damage,
         "ticks": int(tsel.sum()),
         "rate_hz": rate,
-        "duration_s": int(tsel.sum()) / rate,
+        "duration_s": (int(tsel.sum()) + skipped) / rate,
         "clock": _setting(log, "loop", "clock"),
         "controller": _setting(log, "controller", "kind"),
         "space": space,
@@ -289,6 +291,7 @@ def analyze_log(log: Log, window: str | None = None, tol_rad: float | None = Non
             "overruns": int(np.sum(tim["overrun"][tsel])),
             "overruns_started_late": int(np.sum(started_late(tim["overrun"][tsel], tim["lateness_us"][tsel],
                                                              tim["compute_us"][tsel]))),
+            "skipped_periods": skipped,  # missed by stalls and not run (RealtimeClock.next_tick)
             "stages_us": {name: _pct(timing_columns[f"{name}_us"][tsel]) for name in STAGES
                           if len(timing_columns.get(f"{name}_us", ())) == len(tsel)},  # older logs may lack them
             "floor": timing_floor(log),  # the machine's own lateness before the run, or None

@@ -61,7 +61,8 @@ def format_summary(m: dict) -> str:
     split = f" ({t['overruns_started_late']} started late, {t['overruns'] - t['overruns_started_late']} ran long)"
     lines.append(f"timing [us]  lateness p50 {_fmt(la['p50'], '.1f')}  p99 {_fmt(la['p99'], '.1f')}  "
                  f"max {_fmt(la['max'], '.1f')}   compute p50 {_fmt(co['p50'], '.1f')}  p99 {_fmt(co['p99'], '.1f')}  "
-                 f"max {_fmt(co['max'], '.1f')}   overruns {t['overruns']}" + (split if t["overruns"] else ""))
+                 f"max {_fmt(co['max'], '.1f')}   overruns {t['overruns']}" + (split if t["overruns"] else "")
+                 + (f", {t['skipped_periods']} periods skipped" if t.get("skipped_periods") else ""))
     if t["stages_us"]:
         lines.append("stages [us]  p50 / p99  " + "  ".join(f"{name} {_fmt(x['p50'], '.1f')} / {_fmt(x['p99'], '.1f')}"
                                                        for name, x in t["stages_us"].items()))
@@ -97,7 +98,7 @@ def cmd_run(args) -> int:
     if result.log_error is not None:  # [log] on_write_error = "continue": the run went on unlogged
         return _report_unlogged(result)
     m = analyze(result.log_path)
-    speed = result.loop.ticks * cfg.loop.period_s / result.wall_s if result.wall_s > 0 else float("inf")
+    speed = result.loop.periods * cfg.loop.period_s / result.wall_s if result.wall_s > 0 else float("inf")
     print(format_summary(m))
     print(f"wall time {result.wall_s:.2f} s ({speed:.1f}x real time)")
     print(f"log: {result.log_path}")
@@ -116,8 +117,9 @@ def _report_unlogged(result) -> int:
     except LogError:  # nothing readable reached the disk
         held = 0
     print(f"log: {result.log_path}")
+    skipped = f" ({result.loop.skipped} periods skipped after stalls)" if result.loop.skipped else ""
     print(f"hil: {result.log_error}; the run went on to its end: the log holds {held} of its "
-          f"{result.loop.ticks} ticks", file=sys.stderr)
+          f"{result.loop.ticks} ticks{skipped}", file=sys.stderr)
     return 3
 
 

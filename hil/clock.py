@@ -28,6 +28,11 @@ class Clock(ABC):
     def overran(self, k: int) -> bool:
         """True if tick k's work is not finished by tick k+1's deadline (call at the tick's end)."""
 
+    def next_tick(self, k: int) -> int:
+        """The tick to run after tick k (call at the tick's end): k + 1 unless the clock
+        skips the ones a stall has missed."""
+        return k + 1
+
     @abstractmethod
     def settle(self, duration_s: float) -> None:
         """Give the drivers ``duration_s`` to answer frames already sent (before the loop starts)."""
@@ -110,6 +115,13 @@ class RealtimeClock(Clock):
     def overran(self, k: int) -> bool:
         return time.perf_counter() - self.wall_t0 > (k + 1) * self.period_s
 
+    def next_tick(self, k: int) -> int:
+        """k + 1, or, when a whole period or more has been lost (the host stalled), the latest
+        tick already due: the deadlines in between are skipped, not run back to back. Run
+        back to back, they would flood the bus with commands, count a plant that answers at
+        its own pace as silent, and leave the reference behind the wall clock."""
+        return max(k + 1, int((time.perf_counter() - self.wall_t0) / self.period_s))
+
     def settle(self, duration_s: float) -> None:
         time.sleep(duration_s)
         if self.advance is not None:
@@ -127,22 +139,26 @@ def measure_floor(duration_s: float, period_s: float, spin_s: float = 2e-4) -> d
     deadline exactly as :class:`RealtimeClock` does, and does no work. Its lateness
     is what the OS and the interpreter cost before any tick does anything.
 
-    Returns ``ticks``, ``period_s``, lateness ``p50_us``, ``p99_us``, ``max_us`` and
-    ``overrun_pct`` (the share of ticks that started more than one period late).
-    Blocks for ``duration_s``.
+    Returns ``ticks`` (run: the deadlines a stall missed are skipped, as the clock's
+    :meth:`RealtimeClock.next_tick` does), ``period_s``, lateness ``p50_us``, ``p99_us``,
+    ``max_us`` and ``overrun_pct`` (the share of ticks that started more than one period
+    late). Blocks for ``duration_s``.
     """
-    n = max(1, int(round(duration_s / period_s)))
-    late = [0.0] * n
+    n_periods = max(1, int(round(duration_s / period_s)))
+    late = [0.0] * n_periods  # preallocated: no list growth inside the measurement
     t0 = time.perf_counter()
-    for k in range(n):
+    k = n = 0
+    while k < n_periods:
         deadline = t0 + k * period_s
         remaining = deadline - time.perf_counter()
         if remaining > spin_s:
             time.sleep(remaining - spin_s)
         while (now := time.perf_counter()) < deadline:
             pass
-        late[k] = now - deadline
-    late.sort()
+        late[n] = now - deadline
+        n += 1
+        k = max(k + 1, int((time.perf_counter() - t0) / period_s))
+    late = sorted(late[:n])
     pct = lambda p: late[min(n - 1, int(p / 100.0 * n))] * 1e6  # noqa: E731
     return {"ticks": float(n), "period_s": period_s, "p50_us": pct(50), "p99_us": pct(99), "max_us": late[-1] * 1e6,
             "overrun_pct": 100.0 * sum(1 for x in late if x > period_s) / n}

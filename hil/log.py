@@ -11,7 +11,8 @@ Two channels::
              command      requested_nm, torque_nm, clamped
              controller   the controller's internals (names depend on the law)
              timing       tick, scheduled_s, start_s, lateness_us, read_us, control_us,
-                          write_us, compute_us, log_us (of the previous tick), overrun
+                          write_us, compute_us, log_us (of the previous tick), overrun,
+                          skipped_periods (missed by a stall before this tick, not run)
     /events  t_s, kind, message  (when something happens)
 
 In Foxglove a signal is ``/tick.joint_state.position_rad[0]``. One message per
@@ -61,7 +62,7 @@ REFERENCE_KEYS = {
     "hybrid": ("target", "rate", "rate2"),  # [s_d m, f_d N] and their derivatives
 }
 TIMING_KEYS = ("tick", "scheduled_s", "start_s", "lateness_us", "read_us", "control_us", "write_us", "compute_us",
-               "log_us")
+               "log_us", "skipped_periods")
 _NUM = {"type": "number"}
 _NUMS = {"type": "array", "items": _NUM}
 _BOOLS = {"type": "array", "items": {"type": "boolean"}}

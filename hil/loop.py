@@ -15,9 +15,15 @@ from hil.trajectories import Trajectory
 
 @dataclass
 class LoopResult:
-    ticks: int = 0
+    ticks: int = 0  # ticks run
     overruns: int = 0
+    skipped: int = 0  # periods a stall missed, skipped rather than run late (RealtimeClock.next_tick)
     stop_reason: str = "completed"
+
+    @property
+    def periods(self) -> int:
+        """Periods the run has been through: the next tick's k (its time / period)."""
+        return self.ticks + self.skipped
 
 
 class ControllerFault(RunStopped):
@@ -26,13 +32,15 @@ class ControllerFault(RunStopped):
 
 def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, controller: Controller,
              safety: SafetyLayer, log: McapLog, res: LoopResult, progress=None, inbox=None) -> LoopResult:
-    """Run ``n_ticks`` ticks, counting them in ``res`` (so the count survives an
-    exception). Exceptions propagate; the caller stops the drivers (see
-    :func:`hil.runner.run`). ``inbox`` (a deque of event kinds, filled by whoever
-    logs world events) is handed to the controller."""
+    """Run the ticks of ``n_ticks`` periods (all of them, unless the clock skips what a
+    stall missed), counting them in ``res`` (so the count survives an exception).
+    Exceptions propagate; the caller stops the drivers (see :func:`hil.runner.run`).
+    ``inbox`` (a deque of event kinds, filled by whoever logs world events) is handed
+    to the controller."""
     us = 1e6
     log_us = 0.0
-    for k in range(n_ticks):
+    k = skipped = 0
+    while k < n_ticks:
         t_k = clock.wait_tick(k)
         t0 = time.perf_counter()
         state = arm.read()
@@ -57,9 +65,9 @@ def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, con
         log.tick(t_k, k, state, ref, out.tau, cmd, out.internals, {
             "scheduled_s": t_k, "start_s": t0 - clock.wall_t0, "lateness_us": clock.lateness_s(k, t0) * us,
             "read_us": (t1 - t0) * us, "control_us": (t2 - t1) * us, "write_us": (t3 - t2) * us,
-            "compute_us": (t3 - t0) * us, "log_us": log_us, "overrun": overrun})
+            "compute_us": (t3 - t0) * us, "log_us": log_us, "overrun": overrun, "skipped_periods": skipped})
         log_us = (time.perf_counter() - t3) * us
-        res.ticks = k + 1
+        res.ticks += 1
         for kind, message in (*out.events, *cmd.events, *arm.take_events()):
             log.event(t_k, kind, message)
         if (fault := safety.overrun(t_k, overrun)) is not None:
@@ -70,5 +78,8 @@ def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, con
             raise ControllerFault(f"controller produced a non-finite torque at t = {t_k:.6f} s")
         if progress is not None:
             progress(k)
+        k_next = min(clock.next_tick(k), n_ticks)
+        k, skipped = k_next, k_next - k - 1
+        res.skipped += skipped
     return res
 

@@ -206,18 +206,19 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
         except KeyboardInterrupt:
             signals.stopping = True
             result.stop_reason = "interrupted"
-            log.event(result.ticks * period, "stop", "interrupted (SIGINT/SIGTERM); drivers stopped")
+            log.event(result.periods * period, "stop", "interrupted (SIGINT/SIGTERM); drivers stopped")
             raise
         except Exception as e:
             signals.stopping = True
             result.stop_reason = f"error: {e}"
-            log.event(result.ticks * period, "stop", f"stopped on error: {e}")
+            log.event(result.periods * period, "stop", f"stopped on error: {e}")
             raise
         signals.stopping = True
         counts = arm.counters()
         noise = counts.pop("unexpected_frames", 0)
         ignored = plant.frames_ignored if plant is not None else 0  # a plant process keeps its own count
-        log.event(result.ticks * period, "stop", f"completed {result.ticks} ticks"
+        log.event(result.periods * period, "stop", f"completed {result.ticks} ticks"
+                  + (f" ({result.skipped} periods missed by stalls, skipped)" if result.skipped else "")
                   + (f"; {noise} frames from unknown IDs or malformed were ignored" if noise else "")
                   + "".join(f"; {v} {k.replace('_', ' ')}" for k, v in counts.items() if v)
                   + (f"; the simulated drivers ignored {ignored} frames" if ignored else ""))
@@ -378,7 +379,7 @@ def _warn(line: str) -> None:
 def _stop(arm: ArmIO, clock, log: McapLog, cfg: Config, result: LoopResult) -> None:
     """Every joint's stop action, however the run ended; logged while the log is open."""
     done = arm.stop(clock.elapse, cfg.safety.stop_duration_s, cfg.loop.period_s)
-    log.event(result.ticks * cfg.loop.period_s, "stop_action", done)
+    log.event(result.periods * cfg.loop.period_s, "stop_action", done)
 
 
 def _close_quietly(close) -> None:

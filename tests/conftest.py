@@ -71,8 +71,10 @@ def rate_held(path, max_overrun_pct: float = 10.0, min_fresh: float = 0.8,
     over = 100.0 * float(np.mean(t["overrun"]))
     fresh = float(np.mean(js["age_ticks"] == 0))
     late = float(np.max(t["lateness_us"])) if "lateness_us" in t and len(t["lateness_us"]) else 0.0
-    how = f"{over:.1f}% of ticks overran, {100 * fresh:.0f}% of replies fresh, latest tick {late:.0f} µs late"
-    on_time = max_lateness_us is None or late <= max_lateness_us
+    skipped = int(np.sum(t["skipped_periods"])) if "skipped_periods" in t else 0  # a stall's missed deadlines
+    how = (f"{over:.1f}% of ticks overran, {100 * fresh:.0f}% of replies fresh, latest tick {late:.0f} µs late, "
+           f"{skipped} periods skipped")
+    on_time = max_lateness_us is None or (late <= max_lateness_us and not skipped)
     return over <= max_overrun_pct and fresh >= min_fresh and on_time, how
 
 

@@ -81,7 +81,7 @@ def test_a_plant_process_serves_two_buses_in_real_time(tmp_path):
     path = two_bus_config(tmp_path, CONFIGS / "two_link_can_process.toml", extra="slcan")
     cfg = load_config(path, ["loop.duration_s=1.5", "safety.stale_feedback_s=0.5"])
     result = run(cfg, tmp_path / "p.mcap")
-    assert result.loop.ticks == 1500
+    assert result.loop.periods == 1500  # every period run, or skipped by a stall
     log = read_log(tmp_path / "p.mcap")
     assert np.abs(log.topics["/joint_state"]["position_rad"][-1] - log.topics["/reference"]["position_rad"][-1]).max() < 0.1
 
@@ -97,7 +97,7 @@ def test_socketcan_vcan_closed_loop(tmp_path):
     cfg = load_config(PD, ["bus.interface='socketcan'", "bus.channel='vcan0'", "loop.clock='realtime'",
                            "loop.duration_s=1.5", "safety.stale_feedback_s=0.5"])
     result = run(cfg, tmp_path / "v.mcap")
-    assert result.loop.ticks == 1500
+    assert result.loop.periods == 1500  # every period run, or skipped by a stall
 
 
 def test_commands_failing_on_three_ticks_in_a_row_stop_the_run_with_or_without_sensors():

@@ -77,18 +77,66 @@ def test_realtime_run_keeps_absolute_deadlines(tmp_path):
     res = run(cfg, tmp_path / "rt.mcap")
     log = read_log(res.log_path)
     tim = log.topics["/timing"]
-    assert len(tim["tick"]) == 1000 and res.dropped_ticks == 0
+    assert res.dropped_ticks == 0
+    # every period ran, or was skipped after a stall (on a loaded machine) and says so
+    k, skipped = tim["tick"].astype(int), tim["skipped_periods"].astype(int)
+    assert len(k) + skipped.sum() == 1000 == res.loop.periods and k[0] == 0 and skipped[0] == 0
+    assert np.array_equal(np.diff(k), skipped[1:] + 1)
+    assert np.array_equal(tim["scheduled_s"], k * 0.001)
     assert np.all(tim["lateness_us"] >= 0)
-    # absolute deadlines: 999 periods from the first start to the last, give or take one
+    # absolute deadlines: the periods from the first start to the last, give or take one
     # tick's lateness; a loop sleeping one period after each tick would drift by ~ticks x overhead
     span = tim["start_s"][-1] - tim["start_s"][0]
-    assert abs(span - 0.999) <= (tim["lateness_us"][-1] + tim["lateness_us"][0]) * 1e-6 + 1e-6
+    assert abs(span - 0.001 * (k[-1] - k[0])) <= (tim["lateness_us"][-1] + tim["lateness_us"][0]) * 1e-6 + 1e-6
     # the realtime plant thread answered every tick and the arm tracked its reference
     age = log.topics["/joint_state"]["age_ticks"]
     assert np.max(age) <= 500  # within the stale-feedback limit (else the run would have stopped)
     assert np.mean(age == 0) > 0  # fresh replies did arrive (how many depends on the machine's load)
     err = log.topics["/joint_state"]["position_rad"] - log.topics["/reference"]["position_rad"]
     assert np.max(np.abs(err)) < 0.05
+
+
+def test_the_realtime_clock_skips_the_deadlines_a_stall_missed():
+    """After a tick that ended a whole period or more late, the next tick is the latest one
+    already due, not every one in between back to back (a 1 s period: no load shifts it)."""
+    import time
+
+    from hil.clock import LockstepClock, RealtimeClock
+    clock = RealtimeClock(1.0)
+    for elapsed_s, after_3 in ((0.2, 4), (4.5, 4), (5.5, 5), (40.5, 40)):
+        clock.wall_t0 = time.perf_counter() - elapsed_s
+        assert clock.next_tick(3) == after_3, elapsed_s
+    assert LockstepClock(1.0, lambda t: None).next_tick(3) == 4
+
+
+@pytest.mark.parametrize("config", ["two_link_sim.toml", "two_link_serial_process.toml"])
+def test_a_host_stall_is_skipped_not_caught_up(tmp_path, config):
+    """The host stalls 33 ms in one tick. The loop goes on at the next deadline; the missed
+    ones are logged as skipped, not run back to back. Run back to back, they outpaced the
+    serial board's replies and the run stopped on "no feedback from joint shoulder for 21
+    ticks" (2 of 2 runs before this change)."""
+    from hil.safety import SafetyStop
+    cfg = load_config(CONFIGS / config, ["loop.duration_s=1.0", "loop.clock='realtime'",
+                                         "faults=[{kind='slow_controller', start_s=0.5, duration_s=0.001, "
+                                         "extra_s=0.033}]"])
+    try:
+        res = run(cfg, tmp_path / "stall.mcap")
+    except SafetyStop as e:  # the machine's doing only if it stalled besides the injected stall
+        tim = read_log(tmp_path / "stall.mcap", topics=("/timing",)).topics["/timing"]
+        others = int(tim["skipped_periods"].sum() - tim["skipped_periods"].max())
+        woke_late = int(np.sum(tim["lateness_us"] > 1e3))
+        if others or woke_late:
+            pytest.skip(f"the machine stalled too ({others} other periods skipped, {woke_late} ticks woke a "
+                        f"period late); the run stopped: {e}")
+        raise
+    tim = read_log(res.log_path).topics["/timing"]
+    k, skipped = tim["tick"].astype(int), tim["skipped_periods"].astype(int)
+    assert res.loop.stop_reason == "completed" and res.loop.periods == 1000 == len(k) + skipped.sum()
+    gap = int(np.argmax(skipped))
+    # the stalled tick (the fault's, at 0.5 s), then the deadline due 33 ms on
+    assert tim["compute_us"][gap - 1] >= 33e3 and abs(k[gap - 1] - 500) <= 5 and skipped[gap] >= 32
+    assert np.array_equal(tim["scheduled_s"], k * 0.001)
+    assert analyze(res.log_path)["timing"]["skipped_periods"] == skipped.sum()
 
 
 @pytest.mark.parametrize("sig, again_s", [("SIGINT", None), ("SIGTERM", None), ("SIGINT", 0.002), ("SIGINT", 0.01),

@@ -176,7 +176,7 @@ def test_realtime_against_the_plant_process_over_slcan(tmp_path):
                                                                "safety.stale_feedback_s=0.5"])
     res = run_realtime_or_skip(cfg, tmp_path / "proc.mcap")
     m = analyze(res.log_path)
-    assert m["ticks"] == 2000 and m["clock"] == "realtime"
+    assert m["ticks"] + m["timing"]["skipped_periods"] == 2000 and m["clock"] == "realtime"
     log = read_log(res.log_path)
     age = log.topics["/joint_state"]["age_ticks"]
     assert np.max(age) <= 500 and np.mean(age == 0) > 0  # the child answered throughout
@@ -248,11 +248,12 @@ def test_hil_sim_serves_a_plant_another_process_drives(tmp_path):
                             "--set", "plant.simulated=false", "--set", "safety.stale_feedback_s=0.5"],
                            capture_output=True, text=True, cwd=tmp_path)
         assert r.returncode == 0, r.stderr
-        assert "1000 ticks" in r.stdout
+        assert " ticks, 1.000 s at 1000 Hz (realtime)" in r.stdout
     finally:
         sim.terminate()
         sim.wait(5)
     m = analyze(tmp_path / "r.mcap")
+    assert m["ticks"] + m["timing"]["skipped_periods"] == 1000  # every period ran, or was skipped after a stall
     assert max(j["max_error_rad"] for j in m["joints"]) < 0.1
 
 

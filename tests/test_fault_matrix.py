@@ -21,7 +21,7 @@ def test_fault_row(results, name):
     row, r = results[name]
     assert r["ticks_logged"] == r["ticks_run"], "every tick the loop ran is in the log"
     if not row.expect_stop:
-        assert not r["stopped"] and r["ticks_run"] == 1500, r["reason"]
+        assert not r["stopped"] and r["periods_run"] == 1500, r["reason"]  # every period run, or skipped by a stall
         return
     assert r["stopped"], f"{name}: the run did not stop"
     if row.realtime and r["ticks_to_detection"] > row.bound:

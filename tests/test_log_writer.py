@@ -260,8 +260,10 @@ def test_on_write_error_continue_runs_to_the_end_and_exits_3(tmp_path, writer, c
     assert r.returncode == 3, r.stderr
     assert "Traceback" not in r.stderr
     last = r.stderr.strip().splitlines()[-1]
-    assert re.fullmatch(r"hil: writing /dev/full failed: \[Errno 28\] No space left on device \(at t = \d+\.\d{3} s\)"
-                        r"; the run went on to its end: the log holds 0 of its 2000 ticks", last), r.stderr
+    end = re.fullmatch(r"hil: writing /dev/full failed: \[Errno 28\] No space left on device \(at t = \d+\.\d{3} s\)"
+                       r"; the run went on to its end: the log holds 0 of its (\d+) ticks"
+                       r"(?: \((\d+) periods skipped after stalls\))?", last)
+    assert end and int(end[1]) + int(end[2] or 0) == 2000, r.stderr  # every period ran, or was skipped after a stall
 
 
 def test_a_writer_that_dies_with_on_write_error_continue_leaves_the_loop_running(tmp_path):
