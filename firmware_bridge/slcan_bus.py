@@ -84,10 +84,10 @@ class SlcanBufferedBus(slcanBus):
         if lines:
             return lines.popleft()
         port = self.serialPortOrig
-        if timeout == 0 and not port.in_waiting:  # recv(0) on nothing: one ioctl, no read
-            return None
-        deadline = serial.Timeout(timeout)
-        with error_check("Could not read from serial device"):
+        with error_check("Could not read from serial device"):  # an unplugged adapter fails the ioctl too
+            if timeout == 0 and not port.in_waiting:  # recv(0) on nothing: one ioctl, no read
+                return None
+            deadline = serial.Timeout(timeout)
             while True:
                 chunk = port.read(max(1, port.in_waiting))
                 if chunk:

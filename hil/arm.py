@@ -100,10 +100,12 @@ class ArmIO:
                     if silent := [k for i, k in pairs if not self.answered[i]]:
                         link.enable(silent)
 
-    def read(self) -> JointState:
+    def read(self, periods: int = 1) -> JointState:
+        """The latest feedback, ``periods`` after the previous read (more than 1 after a stall
+        the clock skipped; carried on the state, see :class:`JointState`)."""
         self._poll()
         return JointState(self.q.copy(), self.qd.copy(), self.tau.copy(), self.age.copy(), self.force.copy(),
-                          tuple(self.faults))
+                          tuple(self.faults), periods)
 
     def write(self, tau_nm: np.ndarray) -> None:
         """Send the torques, then ask the sensors for the next tick's readings."""

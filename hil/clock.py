@@ -11,6 +11,7 @@ class Clock(ABC):
     def __init__(self, period_s: float):
         self.period_s = period_s
         self.wall_t0 = time.perf_counter()  # perf_counter() at start(): origin of measured times
+        self.tick_s = 0.0  # the scheduled time of the tick in progress [s] (wait_tick's return)
 
     def start(self) -> None:
         """Make now t = 0."""
@@ -55,7 +56,7 @@ class LockstepClock(Clock):
         self.t = 0.0
 
     def wait_tick(self, k: int) -> float:
-        t_k = k * self.period_s
+        t_k = self.tick_s = k * self.period_s
         if t_k > self.t:
             self.advance(t_k)
             self.t = t_k
@@ -97,7 +98,7 @@ class RealtimeClock(Clock):
         self.t = 0.0  # the served plant's time [s]
 
     def wait_tick(self, k: int) -> float:
-        t_k = k * self.period_s
+        t_k = self.tick_s = k * self.period_s
         if self.advance is not None and t_k > self.t:
             self.advance(t_k)
             self.t = t_k

@@ -43,7 +43,7 @@ def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, con
     while k < n_ticks:
         t_k = clock.wait_tick(k)
         t0 = time.perf_counter()
-        state = arm.read()
+        state = arm.read(skipped + 1)
         if (fault := safety.check(state)) is not None:
             log.event(t_k, "safety_stop", fault)
             raise SafetyStop(f"safety stop at t = {t_k:.6f} s: {fault}")

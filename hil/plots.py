@@ -81,6 +81,7 @@ class Run:
     lateness_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     compute_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     overruns: int = 0
+    skipped: int = 0  # periods missed by stalls and not run
     period_us: float = 0.0
     events: list[dict] = field(default_factory=list)
     path_xy: tuple[np.ndarray, np.ndarray] | None = None  # (reference, actual) positions in the plane
@@ -179,6 +180,7 @@ def run_signals(log: Log, window: str | None = None, label: str | None = None, m
     run.lateness_us = np.asarray(tim["lateness_us"][:n], dtype=float)[sel]
     run.compute_us = np.asarray(tim["compute_us"][:n], dtype=float)[sel]
     run.overruns = int(np.sum(tim["overrun"][:n][sel]))
+    run.skipped = int(np.sum(tim["skipped_periods"][:n][sel])) if "skipped_periods" in tim else 0
     run.period_us = 1e6 / float(log.config["loop"]["rate_hz"])
     run.clock = log.config["loop"].get("clock", "lockstep")
     run.source = log.path.name
@@ -358,7 +360,8 @@ def _draw_timing(fig, run: Run) -> None:
         return
     a, b = fig.subplots(1, 2, squeeze=True)
     a.hist(run.lateness_us, bins=60, color="tab:purple", log=True, label="ticks")
-    a.set_title(f"tick lateness: {run.overruns} overruns in {run.t.size} ticks", fontsize=9)
+    skipped = f", {run.skipped} periods skipped" if run.skipped else ""
+    a.set_title(f"tick lateness: {run.overruns} overruns in {run.t.size} ticks{skipped}", fontsize=9)
     a.set_xlabel("lateness [µs]")
     a.set_ylabel("ticks")
     _legend(a)

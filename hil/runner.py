@@ -166,7 +166,7 @@ def run(cfg: Config, out: Path | str | None = None, progress: bool = False, anno
             RealtimeClock(period, cfg.loop.spin_s, advance=plant.step_to if plant is not None else None)
         controller = cfg.build_controller()
         for f in cfg.faults:  # a host fault (slow_controller) acts on the controller
-            controller = f.host_controller(controller, period)
+            controller = f.host_controller(controller, clock)
         log = _open_log(stack, cfg, log_path, controller, lockstep, live_port, links)
         inbox = collections.deque()  # world events (a grasp) for the controller
 

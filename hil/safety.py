@@ -309,9 +309,10 @@ class SafetyLayer:
             return False
         q0, qd0 = self._prev
         dt, jump, frozen = self.lim.dt_s, self.lim.encoder_jump_rad, self.lim.frozen_feedback_ticks
+        periods = state.periods
         for x, v, x0, v0, s, trap, vmax in zip(ql, vl, q0.tolist(), qd0.tolist(), self._since.tolist(),
                                               self._trap, self._vmax):
-            s += 1
+            s += periods
             T = s * dt
             if s <= trap:
                 if abs(x - (x0 + 0.5 * (v0 + v) * T)) > jump:
@@ -329,7 +330,7 @@ class SafetyLayer:
     def _check_encoders(self, state: JointState) -> str | None:
         lim = self.lim
         fresh = state.age_ticks == 0
-        self._since += 1
+        self._since += state.periods  # periods since each joint's last fresh reading (a skip's too)
         problem = None
         if self._prev is not None:
             q0, qd0 = self._prev

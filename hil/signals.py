@@ -10,7 +10,10 @@ import numpy as np
 class JointState:
     """Feedback at tick time: position [rad], velocity [rad/s], measured torque [N·m].
 
-    ``age_ticks[i]`` counts the ticks since joint i last answered (0 = fresh).
+    ``age_ticks[i]`` counts the ticks since joint i last answered (0 = fresh): the
+    commands it has had the chance to answer, so a stall of the host's own is not
+    counted against the joint. ``periods``: the periods since the previous reading (1,
+    more after a stall the clock skipped), the time the joint moved meanwhile.
     ``force_n`` holds [Fx, Fy, Fz] [N] of each force sensor in turn (empty without
     sensors): what the tool applies to its surroundings, in the base frame.
     """
@@ -21,6 +24,7 @@ class JointState:
     age_ticks: np.ndarray
     force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
     faults: tuple[str, ...] = ()  # faults the drivers reported in this tick's replies
+    periods: int = 1
 
 
 @dataclass(frozen=True, slots=True)

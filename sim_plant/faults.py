@@ -100,8 +100,9 @@ class Fault:
         """How late a reply goes out [s]."""
         return 0.0
 
-    def host_controller(self, controller, period_s: float):
-        """The controller the runner runs, given the configured one."""
+    def host_controller(self, controller, clock):
+        """The controller the runner runs, given the configured one and the run's clock
+        (:class:`hil.clock.Clock`: ``clock.tick_s`` is the time of the tick in progress)."""
         return controller
 
 
@@ -256,22 +257,20 @@ class SlowController(Fault):
         return {"extra_s": t.number("extra_s", min=0.0, strict_min=True,
                                     doc="how much longer each controller update takes while the fault is active")}
 
-    def host_controller(self, controller, period_s: float):
-        return _Slowed(controller, self, period_s)
+    def host_controller(self, controller, clock):
+        return _Slowed(controller, self, clock)
 
 
 class _Slowed:
     """A controller taking ``fault.extra_s`` longer per update while the fault is active
-    (its time counted in ticks of ``period_s``)."""
+    (at the clock's tick time: a stalled loop skips periods, so ticks do not count time)."""
 
-    def __init__(self, inner, fault: SlowController, period_s: float):
-        self.inner, self.fault, self.period_s, self.k = inner, fault, period_s, 0
+    def __init__(self, inner, fault: SlowController, clock):
+        self.inner, self.fault, self.clock = inner, fault, clock
         self.internals, self.notify = inner.internals, inner.notify
 
     def update(self, state, ref):
-        t = self.k * self.period_s
-        self.k += 1
-        if self.fault.active(t):
+        if self.fault.active(self.clock.tick_s):
             until = time.perf_counter() + self.fault.extra_s
             while time.perf_counter() < until:  # busy, as a slow computation is
                 pass

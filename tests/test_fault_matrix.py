@@ -38,6 +38,9 @@ def test_fault_row(results, name):
     assert "zero torque and torque off sent to every driver" in r["stop_action"]
     if row.realtime and row.fault["kind"] != "slow_controller":
         assert "the plant is gone" in r["drivers_after_stop"]
+        if row.fault["kind"] in ("bus_off", "plant_crash"):  # a dead port is one line naming the link
+            assert r["reason"].startswith(("bus can0: ", "board board0 at ")) or "no feedback" in r["reason"], \
+                r["reason"]
     elif row.fault["kind"] in ("bus_off", "plant_crash"):
         assert "watchdogs took torque off" in r["drivers_after_stop"], r["drivers_after_stop"]
     else:

@@ -161,7 +161,10 @@ def test_a_realtime_run_has_its_lateness_histogram(tmp_path):
     log = read_log(run_realtime_or_skip(cfg, tmp_path / "rt.mcap").log_path)
     lateness, compute = run_figure(log, only="timing").axes
     overruns = int(np.sum(log.topics["/timing"]["overrun"]))
-    assert lateness.get_title() == f"tick lateness: {overruns} overruns in 300 ticks"
+    skipped = int(np.sum(log.topics["/timing"]["skipped_periods"]))  # periods a stall missed (a loaded machine)
+    ticks = 300 - skipped
+    assert lateness.get_title() == f"tick lateness: {overruns} overruns in {ticks} ticks" + (
+        f", {skipped} periods skipped" if skipped else "")
     assert lateness.get_xlabel() == "lateness [µs]" and compute.get_title() == "compute time per tick"
     assert sum(p.get_height() for p in lateness.patches) == sum(p.get_height() for p in compute.patches) == 300
     late = log.topics["/timing"]["lateness_us"]

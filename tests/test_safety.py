@@ -499,6 +499,20 @@ def test_encoder_jump_after_missed_replies_is_still_caught():
 
 
 
+def test_a_reading_after_periods_the_clock_skipped_is_judged_over_all_of_them():
+    """A host stall the realtime clock skipped (RealtimeClock.next_tick): the joint moved on
+    for all the skipped periods, and the encoder check judges its reading over all of them,
+    not as one tick's motion."""
+    v = 20.0  # rad/s: 15 periods are 0.3 rad of travel, more than encoder_jump_rad
+    for periods, expect in ((15, None), (1, "encoder jump on joint a: +0.2800 rad beyond what its velocity "
+                                               "explains in 1 ticks (limit 0.25 rad)")):
+        s = _jump_layer()
+        q = _moving(s, v, 10)
+        q += (periods - 1) * v * 1e-3 if periods > 1 else 14 * v * 1e-3
+        state = _state([q, 0.0], [v, 0.0])
+        assert s.check(JointState(state.q, state.qd, state.tau_meas, state.age_ticks, periods=periods)) == expect
+
+
 def test_a_reading_after_a_long_silence_is_judged_against_the_velocity_limit():
     """Seen on a loaded CI machine: the in-process plant stalled 145 ms while the elbow swung,
     and the trapezoid over the gap was 0.83 rad off. Past encoder_jump_gap_s (20 ms) a reading

@@ -1,4 +1,5 @@
 """firmware_bridge.slcan_bus: python-can's slcan reading every waiting byte per call, on real ptys."""
+import contextlib
 import os
 import select
 import threading
@@ -228,6 +229,26 @@ def test_send_many_that_cannot_write_raises_and_the_joint_bus_counts_every_frame
         buffered.port.write = write
     buffered.bus.send_many(FRAMES[:2])  # the next tick's batch goes out whole
     assert _read_master(buffered.master, 37).endswith(b"t00187FFF8000000007FF\rT1ABCDE0220102\r")
+
+
+def test_an_adapter_gone_is_a_bus_fault_naming_the_bus():
+    """The adapter's end closes (unplugged; behind the plant process, the process died): the
+    port's in_waiting ioctl fails with EIO before any read. That is python-can's error, and
+    the joint bus's one-line fault naming the bus, not a bare OSError."""
+    from firmware_bridge.joint_bus import BusFault, JointBus
+    pty = Pty(SlcanBufferedBus)
+    try:
+        os.close(pty.master)
+        with pytest.raises(can.CanOperationError, match="Could not read from serial device"):
+            pty.bus.recv(0.0)
+        with pytest.raises(BusFault, match=r"^bus can0: Could not read from serial device.*\(adapter unplugged or "
+                                           r"interface down\)$"):
+            JointBus(pty.bus, []).poll()
+    finally:
+        with contextlib.suppress(can.CanError):  # its closing line cannot be written either
+            pty.bus.shutdown()
+        pty.port.close()
+        os.close(pty.slave)
 
 
 def test_no_write_waits_for_the_port_to_drain(buffered):

@@ -66,7 +66,7 @@ def test_every_shipped_config_runs_and_tracks(name, tmp_path):
     cfg = load_config(CONFIGS / name, realtime if is_realtime else [])
     res = run_realtime_or_skip(cfg, tmp_path / "run.mcap") if is_realtime else run(cfg, tmp_path / "run.mcap")
     m = analyze(res.log_path)
-    assert m["ticks"] == cfg.loop.ticks
+    assert m["ticks"] + m["timing"]["skipped_periods"] == cfg.loop.ticks  # every period ran, or a stall skipped it
     if m["space"] not in ("joint", "task"):
         return  # force runs are held to account in test_force.py
     if is_realtime and not (held := rate_held(res.log_path))[0]:
