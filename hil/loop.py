@@ -33,7 +33,8 @@ class ControllerFault(RunStopped):
 def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, controller: Controller,
              safety: SafetyLayer, log: McapLog, res: LoopResult, progress=None, inbox=None) -> LoopResult:
     """Run the ticks of ``n_ticks`` periods (all of them, unless the clock skips what a
-    stall missed), counting them in ``res`` (so the count survives an exception).
+    stall missed; the last one always runs, so a run's ticks and skipped periods make
+    ``n_ticks``), counting them in ``res`` (so the count survives an exception).
     Exceptions propagate; the caller stops the drivers (see :func:`hil.runner.run`).
     ``inbox`` (a deque of event kinds, filled by whoever logs world events) is handed
     to the controller."""
@@ -78,7 +79,7 @@ def run_loop(n_ticks: int, clock: Clock, arm: ArmIO, trajectory: Trajectory, con
             raise ControllerFault(f"controller produced a non-finite torque at t = {t_k:.6f} s")
         if progress is not None:
             progress(k)
-        k_next = min(clock.next_tick(k), n_ticks)
+        k_next = min(clock.next_tick(k), max(k + 1, n_ticks - 1))  # the last period's tick always runs
         k, skipped = k_next, k_next - k - 1
         res.skipped += skipped
     return res

@@ -135,8 +135,21 @@ def test_a_host_stall_is_skipped_not_caught_up(tmp_path, config):
     gap = int(np.argmax(skipped))
     # the stalled tick (the fault's, at 0.5 s), then the deadline due 33 ms on
     assert tim["compute_us"][gap - 1] >= 33e3 and abs(k[gap - 1] - 500) <= 5 and skipped[gap] >= 32
-    assert np.array_equal(tim["scheduled_s"], k * 0.001)
+    assert np.array_equal(tim["scheduled_s"], k * 0.001) and k[-1] == 999  # the last period's tick runs
     assert analyze(res.log_path)["timing"]["skipped_periods"] == skipped.sum()
+
+
+def test_a_stall_at_the_end_still_runs_the_last_period(tmp_path):
+    """A 33 ms stall 5 ms before the end: the last period's tick runs (late) rather than
+    the run ending in the stall, so the log's ticks and skipped periods make the run."""
+    cfg = load_config(CONFIGS / "two_link_sim.toml", ["loop.duration_s=0.5", "loop.clock='realtime'",
+                                                      "faults=[{kind='slow_controller', start_s=0.495, "
+                                                      "duration_s=0.001, extra_s=0.033}]"])
+    res = run(cfg, tmp_path / "end.mcap")
+    tim = read_log(res.log_path).topics["/timing"]
+    k, skipped = tim["tick"].astype(int), tim["skipped_periods"].astype(int)
+    assert k[-1] == 499 and len(k) + skipped.sum() == 500 == res.loop.periods
+    assert tim["compute_us"][-2] >= 33e3 and tim["lateness_us"][-1] >= 25e3  # the stalled tick, then the last
 
 
 @pytest.mark.parametrize("sig, again_s", [("SIGINT", None), ("SIGTERM", None), ("SIGINT", 0.002), ("SIGINT", 0.01),
