@@ -166,7 +166,7 @@ def test_a_realtime_run_has_its_lateness_histogram(tmp_path):
     assert lateness.get_title() == f"tick lateness: {overruns} overruns in {ticks} ticks" + (
         f", {skipped} periods skipped" if skipped else "")
     assert lateness.get_xlabel() == "lateness [µs]" and compute.get_title() == "compute time per tick"
-    assert sum(p.get_height() for p in lateness.patches) == sum(p.get_height() for p in compute.patches) == 300
+    assert sum(p.get_height() for p in lateness.patches) == sum(p.get_height() for p in compute.patches) == ticks
     late = log.topics["/timing"]["lateness_us"]
     edges = [p.get_x() for p in lateness.patches]
     assert min(edges) == pytest.approx(late.min()) and late.max() > 0
