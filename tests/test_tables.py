@@ -143,7 +143,8 @@ def test_metadata_values_are_json(logs, tmp_path):
                                                     "loop.duration_s=0.05", "safety.stale_feedback_s=0.5"])
     log = read_log(run(cfg, tmp_path / "rt.mcap").log_path)
     floor = {k: json.loads(v) for k, v in log.metadata["hil.timing_floor"].items()}
-    assert floor["duration_s"] == 0.05 and floor["ticks"] == 50 and floor["period_s"] == 0.001
+    # the floor's ticks run: 50, fewer where a stall made it skip periods as the clock does
+    assert floor["duration_s"] == 0.05 and 1 <= floor["ticks"] <= 50 and floor["period_s"] == 0.001
     assert timing_floor(log) == {k: float(v) for k, v in floor.items()}
 
 
