@@ -119,9 +119,10 @@ class RealtimeClock(Clock):
     def next_tick(self, k: int) -> int:
         """k + 1, or, when a whole period or more has been lost (the host stalled), the latest
         tick already due: the deadlines in between are skipped, not run back to back. Run
-        back to back, they would flood the bus with commands, count a plant that answers at
-        its own pace as silent, and leave the reference behind the wall clock."""
-        return max(k + 1, int((time.perf_counter() - self.wall_t0) / self.period_s))
+        back to back, they would send commands faster than the configured rate, count a
+        plant that answers at its own pace as silent, and leave the reference behind the
+        wall clock."""
+        return _next_due(k, time.perf_counter() - self.wall_t0, self.period_s)
 
     def settle(self, duration_s: float) -> None:
         time.sleep(duration_s)
@@ -133,6 +134,11 @@ class RealtimeClock(Clock):
         if self.advance is not None:
             self.t += duration_s
             self.advance(self.t)
+
+
+def _next_due(k: int, elapsed_s: float, period_s: float) -> int:
+    """The tick after tick k at ``elapsed_s`` into the run: k + 1, or the latest one due."""
+    return max(k + 1, int(elapsed_s / period_s))
 
 
 def measure_floor(duration_s: float, period_s: float, spin_s: float = 2e-4) -> dict[str, float]:
@@ -158,7 +164,7 @@ def measure_floor(duration_s: float, period_s: float, spin_s: float = 2e-4) -> d
             pass
         late[n] = now - deadline
         n += 1
-        k = max(k + 1, int((time.perf_counter() - t0) / period_s))
+        k = _next_due(k, time.perf_counter() - t0, period_s)
     late = sorted(late[:n])
     pct = lambda p: late[min(n - 1, int(p / 100.0 * n))] * 1e6  # noqa: E731
     return {"ticks": float(n), "period_s": period_s, "p50_us": pct(50), "p99_us": pct(99), "max_us": late[-1] * 1e6,
